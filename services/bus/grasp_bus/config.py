@@ -1,0 +1,125 @@
+"""One way to build every service's Zenoh config: the same flags and environment variables.
+
+Flags follow zenoh-python's examples (-m, -e, -l, -c, --cfg). Defaults suit zgrasp: client
+mode, multicast scouting off, connect to GRASP_ZENOH_CONNECT (tcp/127.0.0.1:7447), and keep
+retrying the router so a service may start before it (compose starts them in parallel).
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+
+import zenoh
+
+DEFAULT_ENDPOINT = "tcp/127.0.0.1:7447"
+ENV_CONNECT = "GRASP_ZENOH_CONNECT"
+ENV_LISTEN = "GRASP_ZENOH_LISTEN"
+ENV_MODE = "GRASP_ZENOH_MODE"
+ENV_CONFIG = "GRASP_ZENOH_CONFIG"
+
+
+def add_zenoh_args(parser: argparse.ArgumentParser) -> argparse.ArgumentParser:
+    """Add the common Zenoh flags to a service's argument parser."""
+    g = parser.add_argument_group("zenoh")
+    g.add_argument(
+        "-m",
+        "--mode",
+        choices=["client", "peer", "router"],
+        default=None,
+        help=f"session mode (default client, env {ENV_MODE})",
+    )
+    g.add_argument(
+        "-e",
+        "--connect",
+        action="append",
+        default=None,
+        metavar="ENDPOINT",
+        help=f"endpoint to connect to (repeatable; env {ENV_CONNECT}, default {DEFAULT_ENDPOINT})",
+    )
+    g.add_argument(
+        "-l",
+        "--listen",
+        action="append",
+        default=None,
+        metavar="ENDPOINT",
+        help=f"endpoint to listen on (repeatable; env {ENV_LISTEN})",
+    )
+    g.add_argument(
+        "-c",
+        "--config",
+        default=None,
+        metavar="FILE",
+        help=f"zenoh JSON5 config file (env {ENV_CONFIG})",
+    )
+    g.add_argument(
+        "--cfg",
+        action="append",
+        default=[],
+        metavar="KEY:VALUE",
+        help="set one config key to a JSON5 value, e.g. --cfg 'transport/link/tx/lease:3000'",
+    )
+    g.add_argument(
+        "--connect-timeout",
+        type=float,
+        default=None,
+        metavar="S",
+        help="give up connecting to the router after S seconds (default: retry forever)",
+    )
+    return parser
+
+
+def _split_env(name: str) -> list[str] | None:
+    value = os.environ.get(name, "").strip()
+    return [v.strip() for v in value.split(",") if v.strip()] or None
+
+
+def make_config(
+    mode: str | None = None,
+    connect: list[str] | None = None,
+    listen: list[str] | None = None,
+    config_file: str | None = None,
+    cfg: list[str] | None = None,
+    connect_timeout: float | None = None,
+) -> zenoh.Config:
+    """Build a zenoh.Config; explicit arguments beat environment variables beat defaults."""
+    config_file = config_file or os.environ.get(ENV_CONFIG)
+    conf = zenoh.Config.from_file(config_file) if config_file else zenoh.Config()
+    mode = mode or os.environ.get(ENV_MODE) or "client"
+    conf.insert_json5("mode", json.dumps(mode))
+    connect = connect or _split_env(ENV_CONNECT)
+    listen = listen or _split_env(ENV_LISTEN)
+    if connect is None and mode == "client":
+        connect = [DEFAULT_ENDPOINT]
+    if connect:
+        conf.insert_json5("connect/endpoints", json.dumps(connect))
+    if listen:
+        conf.insert_json5("listen/endpoints", json.dumps(listen))
+    conf.insert_json5("scouting/multicast/enabled", "false")
+    if mode == "client":
+        timeout_ms = -1 if connect_timeout is None else int(connect_timeout * 1000)
+        conf.insert_json5("connect/timeout_ms", json.dumps({"client": timeout_ms}))
+        conf.insert_json5("connect/exit_on_failure", json.dumps({"client": True}))
+        conf.insert_json5(
+            "connect/retry",
+            json.dumps({"period_init_ms": 100, "period_max_ms": 1000, "period_increase_factor": 2}),
+        )
+    for item in cfg or []:
+        k, sep, v = item.partition(":")
+        if not sep:
+            raise ValueError(f"--cfg expects KEY:VALUE, got {item!r}")
+        conf.insert_json5(k, v)
+    return conf
+
+
+def config_from_args(args: argparse.Namespace) -> zenoh.Config:
+    """Build the config from flags added by add_zenoh_args."""
+    return make_config(
+        mode=args.mode,
+        connect=args.connect,
+        listen=args.listen,
+        config_file=args.config,
+        cfg=args.cfg,
+        connect_timeout=args.connect_timeout,
+    )

@@ -1,0 +1,382 @@
+"""Typed messages, defined once, encoded as msgpack.
+
+Decoding checks types and field names, then each message's ``validate()`` checks what types
+cannot (image byte counts, finite numbers), so a bad payload becomes a clear error reply.
+New fields get defaults; a breaking change is a new key version (see grasp_bus.keys).
+"""
+
+from __future__ import annotations
+
+import math
+from typing import Any, TypeVar
+
+import msgspec
+import numpy as np
+
+from grasp_bus.errors import BusError, ErrorCode
+
+T = TypeVar("T", bound=msgspec.Struct)
+
+ENCODINGS = ("rgb8", "mono8", "jpeg")
+MAX_IMAGE_SIDE = 4096
+
+
+class Message(msgspec.Struct, forbid_unknown_fields=True, kw_only=True):
+    """Base of every bus message: unknown fields are rejected, not silently dropped."""
+
+    def validate(self) -> None:
+        """Check invariants the type system cannot express; raise BusError(BAD_REQUEST)."""
+
+
+def _bad(msg: str) -> BusError:
+    return BusError(ErrorCode.BAD_REQUEST, msg)
+
+
+def _finite(name: str, values: Any) -> None:
+    arr = np.asarray(values, dtype=float)
+    if not np.all(np.isfinite(arr)):
+        raise _bad(f"{name} contains NaN or infinity")
+
+
+# --- images and cameras -----------------------------------------------------------------
+
+
+class Image(Message, kw_only=True, forbid_unknown_fields=True):
+    """A raw image: row-major bytes, ``rgb8`` (HxWx3), ``mono8`` (HxW) or ``jpeg``."""
+
+    width: int
+    height: int
+    encoding: str = "rgb8"
+    data: bytes
+    stamp: float = 0.0
+
+    def validate(self) -> None:
+        if self.encoding not in ENCODINGS:
+            raise _bad(f"image encoding {self.encoding!r} not one of {', '.join(ENCODINGS)}")
+        if not (0 < self.width <= MAX_IMAGE_SIDE and 0 < self.height <= MAX_IMAGE_SIDE):
+            raise _bad(f"image size {self.width}x{self.height} outside 1..{MAX_IMAGE_SIDE}")
+        if self.encoding == "jpeg":
+            if not self.data.startswith(b"\xff\xd8"):
+                raise _bad("image data is not a JPEG (no SOI marker)")
+            return
+        channels = 3 if self.encoding == "rgb8" else 1
+        expected = self.width * self.height * channels
+        if len(self.data) != expected:
+            raise _bad(
+                f"{self.encoding} image {self.width}x{self.height} needs {expected} bytes, "
+                f"got {len(self.data)}"
+            )
+
+    def to_array(self) -> np.ndarray:
+        """Decode to a uint8 array (H, W, 3) or (H, W)."""
+        self.validate()
+        if self.encoding == "jpeg":
+            import cv2
+
+            arr = cv2.imdecode(np.frombuffer(self.data, np.uint8), cv2.IMREAD_COLOR)
+            if arr is None:
+                raise _bad("JPEG data does not decode")
+            return cv2.cvtColor(arr, cv2.COLOR_BGR2RGB)
+        shape = (
+            (self.height, self.width, 3) if self.encoding == "rgb8" else (self.height, self.width)
+        )
+        return np.frombuffer(self.data, np.uint8).reshape(shape)
+
+    @classmethod
+    def from_array(cls, arr: np.ndarray, stamp: float = 0.0) -> Image:
+        """Wrap a uint8 array (H, W, 3) as rgb8 or (H, W) as mono8."""
+        arr = np.ascontiguousarray(arr, dtype=np.uint8)
+        enc = "rgb8" if arr.ndim == 3 else "mono8"
+        return cls(
+            width=arr.shape[1], height=arr.shape[0], encoding=enc, data=arr.tobytes(), stamp=stamp
+        )
+
+
+class CameraModel(Message, kw_only=True, forbid_unknown_fields=True):
+    """Pinhole intrinsics and the camera's world pose when the frame was taken.
+
+    ``rotation`` is the 3x3 world-from-camera matrix, row-major, MuJoCo convention: the camera
+    looks along its -z axis, +y is image up, +x is image right.
+    """
+
+    fx: float
+    fy: float
+    cx: float
+    cy: float
+    width: int
+    height: int
+    position: list[float]
+    rotation: list[float]
+
+    def validate(self) -> None:
+        if len(self.position) != 3 or len(self.rotation) != 9:
+            raise _bad("camera position needs 3 values and rotation 9")
+        _finite("camera", [self.fx, self.fy, self.cx, self.cy, *self.position, *self.rotation])
+
+
+class Frame(Message, kw_only=True, forbid_unknown_fields=True):
+    """One rendered camera frame with everything needed to use it geometrically."""
+
+    seq: int
+    stamp: float  # wall clock (time.time()) when rendered
+    sim_time: float
+    image: Image
+    camera: CameraModel
+    arm_q: list[float]
+    scene_seed: int
+
+    def validate(self) -> None:
+        self.image.validate()
+        self.camera.validate()
+
+
+# --- simulator -------------------------------------------------------------------------
+
+
+class JointInfo(Message, kw_only=True, forbid_unknown_fields=True):
+    """One joint with the limits a planner must respect (SI units: rad or m, per second)."""
+
+    name: str
+    kind: str  # "hinge" | "slide"
+    lower: float
+    upper: float
+    max_velocity: float
+    max_acceleration: float
+    max_jerk: float
+
+
+class RobotDescription(Message, kw_only=True, forbid_unknown_fields=True):
+    """The robot as the sim built it, so no other service hard-codes link lengths or limits."""
+
+    joints: list[JointInfo]
+    control_dt: float
+    gripper: str
+    grippers: list[str]
+    camera: CameraModel
+    params: dict[str, Any]  # the full kinematic description (grasp_bus.kinematics reads it)
+
+
+class RobotState(Message, kw_only=True, forbid_unknown_fields=True):
+    """Published robot state."""
+
+    stamp: float
+    sim_time: float
+    joints: list[str]
+    q: list[float]
+    qd: list[float]
+    gripper: str
+    gripper_opening: float
+    held: str | None = None
+    busy: bool = False
+
+
+class ResetRequest(Message, kw_only=True, forbid_unknown_fields=True):
+    """A new scene from a seed; ``None`` fields are drawn from the seed."""
+
+    seed: int
+    gripper: str | None = None
+    objects: list[str] | None = None
+    distractors: int = 0
+
+    def validate(self) -> None:
+        if not 0 <= self.distractors <= 8:
+            raise _bad(f"distractors must be in 0..8, got {self.distractors}")
+        if self.seed < 0 or self.seed >= 2**63:
+            raise _bad(f"seed must be in 0..2**63-1, got {self.seed}")
+
+
+class SceneReply(Message, kw_only=True, forbid_unknown_fields=True):
+    """What a reset built."""
+
+    seed: int
+    gripper: str
+    objects: list[str]
+    distractors: list[str]
+
+
+class CaptureRequest(Message, kw_only=True, forbid_unknown_fields=True):
+    """Render a frame now (independent of the stream rate)."""
+
+    encoding: str = "rgb8"
+
+    def validate(self) -> None:
+        if self.encoding not in ("rgb8", "jpeg"):
+            raise _bad(f"capture encoding {self.encoding!r} not one of rgb8, jpeg")
+
+
+class ExecuteRequest(Message, kw_only=True, forbid_unknown_fields=True):
+    """A joint trajectory: ``points[i]`` is the arm setpoint at time ``i * dt``."""
+
+    points: list[list[float]]
+    dt: float
+    joints: list[str] = msgspec.field(
+        default_factory=lambda: ["shoulder", "elbow", "lift", "wrist"]
+    )
+
+    def validate(self) -> None:
+        if not self.points:
+            raise _bad("trajectory has no points")
+        if not (math.isfinite(self.dt) and 1e-4 <= self.dt <= 1.0):
+            raise _bad(f"dt must be a finite number in [1e-4, 1] s, got {self.dt}")
+        n = len(self.joints)
+        for i, p in enumerate(self.points):
+            if len(p) != n:
+                raise _bad(
+                    f"point {i} has {len(p)} values, expected {n} ({', '.join(self.joints)})"
+                )
+        _finite("trajectory", self.points)
+
+
+class ExecuteReply(Message, kw_only=True, forbid_unknown_fields=True):
+    """How the arm tracked a trajectory."""
+
+    samples: int
+    sim_duration: float
+    wall_duration: float
+    final_q: list[float]
+    max_tracking_error: list[float]
+    held: str | None = None
+
+
+class GripperRequest(Message, kw_only=True, forbid_unknown_fields=True):
+    """Open or close the gripper."""
+
+    command: str
+
+    def validate(self) -> None:
+        if self.command not in ("open", "close"):
+            raise _bad(f"gripper command {self.command!r} not one of open, close")
+
+
+class GripperReply(Message, kw_only=True, forbid_unknown_fields=True):
+    """The gripper after the command settled."""
+
+    command: str
+    opening: float
+    held: str | None = None
+
+
+class TruthRequest(Message, kw_only=True, forbid_unknown_fields=True):
+    """Ground truth, for evaluation only: a planner must not use it."""
+
+
+class ObjectPose(Message, kw_only=True, forbid_unknown_fields=True):
+    """Ground-truth pose of one object in the scene."""
+
+    name: str
+    kind: str  # class name or "distractor"
+    position: list[float]
+    yaw: float  # rad, about world z
+    size: list[float]
+
+
+class TruthReply(Message, kw_only=True, forbid_unknown_fields=True):
+    """All scene objects with their true poses."""
+
+    objects: list[ObjectPose]
+    sim_time: float
+
+
+class StopRequest(Message, kw_only=True, forbid_unknown_fields=True):
+    """Stop any motion now and hold position."""
+
+
+class StopReply(Message, kw_only=True, forbid_unknown_fields=True):
+    """Acknowledges a stop."""
+
+    stopped: bool
+
+
+# --- perception ------------------------------------------------------------------------
+
+
+class DetectRequest(Message, kw_only=True, forbid_unknown_fields=True):
+    """One image to detect objects in."""
+
+    image: Image
+    seq: int = 0
+
+    def validate(self) -> None:
+        self.image.validate()
+
+
+class Detection(Message, kw_only=True, forbid_unknown_fields=True):
+    """One detected object: class label, confidence, box (x1, y1, x2, y2) in pixels."""
+
+    label: str
+    score: float
+    box: list[float]
+
+
+class DetectReply(Message, kw_only=True, forbid_unknown_fields=True):
+    """Detections of one image and the model that produced them."""
+
+    detections: list[Detection]
+    model: str
+    seq: int = 0
+    inference_ms: float = 0.0
+
+
+class AngleRequest(Message, kw_only=True, forbid_unknown_fields=True):
+    """A crop of the parallelepiped (square, as grasp_bus.crops makes it)."""
+
+    image: Image
+    input: str = "rgb"
+
+    def validate(self) -> None:
+        self.image.validate()
+        if self.input not in ("rgb", "binary"):
+            raise _bad(f"input {self.input!r} not one of rgb, binary")
+
+
+class AngleReply(Message, kw_only=True, forbid_unknown_fields=True):
+    """Estimated rotation in the image frame, degrees in [0, 180)."""
+
+    angle_deg: float
+    model: str
+
+
+# --- errors ----------------------------------------------------------------------------
+
+
+class ErrorReply(Message, kw_only=True, forbid_unknown_fields=True):
+    """Payload of every error reply."""
+
+    code: str
+    message: str
+    service: str = ""
+
+
+# --- codec -----------------------------------------------------------------------------
+
+_encoder = msgspec.msgpack.Encoder()
+_decoders: dict[type, msgspec.msgpack.Decoder] = {}
+
+
+def encode(msg: msgspec.Struct) -> bytes:
+    """Encode a message to msgpack bytes."""
+    return _encoder.encode(msg)
+
+
+def decode(payload: bytes | bytearray | memoryview, typ: type[T]) -> T:
+    """Decode and validate; raise BusError(BAD_REQUEST) naming the type and the problem.
+
+    An empty payload is accepted for messages whose fields all have defaults.
+    """
+    data = bytes(payload)
+    if not data:
+        try:
+            msg = typ()
+        except TypeError:
+            raise _bad(f"empty payload, expected a {typ.__name__}") from None
+    else:
+        dec = _decoders.get(typ)
+        if dec is None:
+            dec = _decoders[typ] = msgspec.msgpack.Decoder(typ)
+        try:
+            msg = dec.decode(data)
+        except (msgspec.DecodeError, msgspec.ValidationError) as err:
+            raise _bad(f"payload is not a valid {typ.__name__}: {err}") from None
+    if isinstance(msg, Message):
+        msg.validate()
+    return msg

@@ -1,0 +1,117 @@
+"""Serving a service on the bus: one queryable per service, dispatch by resource.
+
+A single queryable on ``grasp/<service>/**`` lets the service answer a wrong key version or an
+unknown resource with an error reply that says so, instead of the caller seeing silence.
+Queries are handled on a small thread pool so a long request (a trajectory) never blocks
+Zenoh's own threads; handlers that must not overlap take their own locks.
+"""
+
+from __future__ import annotations
+
+import logging
+import threading
+import uuid
+from collections.abc import Callable
+from concurrent.futures import ThreadPoolExecutor
+from dataclasses import dataclass
+
+import msgspec
+import zenoh
+
+from grasp_bus import keys
+from grasp_bus.errors import BusError, ErrorCode
+from grasp_bus.messages import ErrorReply, decode, encode
+
+log = logging.getLogger(__name__)
+
+DEFAULT_MAX_PAYLOAD = 4 * 1024 * 1024
+
+
+@dataclass
+class Handler:
+    """A resource: the request type it decodes and the function that answers it."""
+
+    request_type: type[msgspec.Struct]
+    fn: Callable[[msgspec.Struct], msgspec.Struct]
+    max_payload: int = DEFAULT_MAX_PAYLOAD
+
+
+class Service:
+    """Serve ``handlers`` under ``grasp/<name>/v1/`` and hold the service's liveliness token."""
+
+    def __init__(
+        self,
+        session: zenoh.Session,
+        name: str,
+        handlers: dict[str, Handler],
+        workers: int = 4,
+        instance: str | None = None,
+    ) -> None:
+        self.session = session
+        self.name = name
+        self.handlers = handlers
+        self.instance = instance or uuid.uuid4().hex[:12]
+        self._pool = ThreadPoolExecutor(max_workers=workers, thread_name_prefix=f"{name}-q")
+        self._closed = threading.Event()
+        self._queryable = session.declare_queryable(keys.service_space(name), self._on_query)
+        self._token = session.liveliness().declare_token(keys.alive(name, self.instance))
+        log.info("grasp-%s serving %s (instance %s)", name, keys.service_space(name), self.instance)
+
+    def _on_query(self, query: zenoh.Query) -> None:
+        if self._closed.is_set():
+            query.drop()
+            return
+        try:
+            self._pool.submit(self._handle, query)
+        except RuntimeError:  # pool shut down
+            query.drop()
+
+    def _reply_error(self, query: zenoh.Query, code: ErrorCode | str, message: str) -> None:
+        log.warning("%s -> %s: %s", query.key_expr, code, message)
+        query.reply_err(
+            encode(ErrorReply(code=str(code), message=message, service=f"grasp-{self.name}"))
+        )
+
+    def _handle(self, query: zenoh.Query) -> None:
+        key = str(query.key_expr)
+        try:
+            try:
+                _, version, resource = keys.parse(key)
+            except ValueError as err:
+                raise BusError(ErrorCode.UNKNOWN_RESOURCE, str(err)) from None
+            if version != keys.VERSION:
+                raise BusError(
+                    ErrorCode.VERSION_MISMATCH,
+                    f"grasp-{self.name} speaks {keys.VERSION}, the query asked for {version}",
+                )
+            handler = self.handlers.get(resource)
+            if handler is None:
+                known = ", ".join(sorted(self.handlers)) or "none"
+                raise BusError(
+                    ErrorCode.UNKNOWN_RESOURCE,
+                    f"grasp-{self.name} has no resource {resource!r} (known: {known})",
+                )
+            payload = query.payload.to_bytes() if query.payload is not None else b""
+            if len(payload) > handler.max_payload:
+                raise BusError(
+                    ErrorCode.PAYLOAD_TOO_LARGE,
+                    f"payload of {len(payload)} bytes exceeds the {handler.max_payload}-byte "
+                    f"limit of {resource}",
+                )
+            request = decode(payload, handler.request_type)
+            reply = handler.fn(request)
+            query.reply(query.key_expr, encode(reply))
+        except BusError as err:
+            self._reply_error(query, err.code, err.message)
+        except Exception as err:  # a handler bug must not kill the service
+            log.exception("handler for %s failed", key)
+            self._reply_error(query, ErrorCode.INTERNAL, f"{type(err).__name__}: {err}")
+        finally:
+            query.drop()
+
+    def close(self) -> None:
+        """Stop answering and withdraw the liveliness token."""
+        self._closed.set()
+        self._token.undeclare()
+        self._queryable.undeclare()
+        self._pool.shutdown(wait=True, cancel_futures=True)

@@ -1,0 +1,80 @@
+"""Offscreen rendering of the gripper camera: RGB frames and per-geom segmentation.
+
+MuJoCo's GL contexts belong to the thread that made them, so one FrameRenderer is made and
+used by one thread. ``snapshot()`` copies the world into the renderer's scene (cheap, done
+under the world lock); ``render()`` rasterises it (slow, done without the lock).
+"""
+
+from __future__ import annotations
+
+import os
+
+os.environ.setdefault("MUJOCO_GL", "egl")
+
+import mujoco  # noqa: E402
+import numpy as np  # noqa: E402
+
+from grasp_sim.world import CAMERA, World  # noqa: E402
+
+DEFAULT_SIZE = 224
+
+
+class FrameRenderer:
+    """RGB and segmentation renderers for both gripper models of a World."""
+
+    def __init__(self, world: World, width: int = DEFAULT_SIZE, height: int = DEFAULT_SIZE) -> None:
+        self.width, self.height = width, height
+        self._rgb = {g: mujoco.Renderer(m, height, width) for g, m in world.models.items()}
+        self._seg: dict[str, mujoco.Renderer] = {}
+        self._models = world.models
+
+    def _seg_renderer(self, gripper: str) -> mujoco.Renderer:
+        r = self._seg.get(gripper)
+        if r is None:
+            r = mujoco.Renderer(self._models[gripper], self.height, self.width)
+            r.enable_segmentation_rendering()
+            self._seg[gripper] = r
+        return r
+
+    def snapshot(self, world: World, segmentation: bool = False) -> str:
+        """Copy the world's current state into the scene(s); returns the gripper key."""
+        g = world.gripper
+        self._rgb[g].update_scene(world.data, camera=CAMERA)
+        if segmentation:
+            self._seg_renderer(g).update_scene(world.data, camera=CAMERA)
+        return g
+
+    def render(self, gripper: str) -> np.ndarray:
+        """Rasterise the last snapshot to an (H, W, 3) uint8 RGB array."""
+        return self._rgb[gripper].render().copy()
+
+    def render_segmentation(self, gripper: str) -> np.ndarray:
+        """Rasterise the last snapshot to (H, W) int32 geom ids, -1 where no geom is seen."""
+        seg = self._seg_renderer(gripper).render()
+        ids = seg[..., 0].astype(np.int32)
+        ids[seg[..., 1] != int(mujoco.mjtObj.mjOBJ_GEOM)] = -1
+        return ids
+
+    def close(self) -> None:
+        """Free the GL contexts."""
+        for r in [*self._rgb.values(), *self._seg.values()]:
+            r.close()
+
+
+def object_masks(world: World, geom_ids: np.ndarray) -> dict[str, np.ndarray]:
+    """Boolean visible mask of every scene object, from a segmentation render."""
+    names = {}
+    for gid in np.unique(geom_ids):
+        if gid >= 0:
+            name = world.object_of_geom(int(gid))
+            if name is not None:
+                names.setdefault(name, []).append(gid)
+    return {n: np.isin(geom_ids, ids) for n, ids in names.items()}
+
+
+def mask_box(mask: np.ndarray) -> tuple[float, float, float, float] | None:
+    """Tight box (x1, y1, x2, y2) in pixel-edge coordinates of a mask, None if empty."""
+    ys, xs = np.nonzero(mask)
+    if len(xs) == 0:
+        return None
+    return float(xs.min()), float(ys.min()), float(xs.max() + 1), float(ys.max() + 1)
