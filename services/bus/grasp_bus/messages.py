@@ -336,6 +336,27 @@ class AngleReply(Message, kw_only=True, forbid_unknown_fields=True):
     model: str
 
 
+class ReloadRequest(Message, kw_only=True, forbid_unknown_fields=True):
+    """Swap the weights of one input kind for a checkpoint file on the service's machine."""
+
+    path: str
+    input: str = "rgb"
+
+    def validate(self) -> None:
+        if not self.path.strip():
+            raise _bad("reload path is empty")
+        if self.input not in ("rgb", "binary"):
+            raise _bad(f"input {self.input!r} not one of rgb, binary")
+
+
+class ReloadReply(Message, kw_only=True, forbid_unknown_fields=True):
+    """The model now serving ``input`` and the one it replaced."""
+
+    model: str
+    input: str
+    previous: str
+
+
 # --- errors ----------------------------------------------------------------------------
 
 

@@ -1,7 +1,7 @@
 """The ``grasp`` CLI: talks to whichever stack is running (local processes or compose).
 
-Exit codes: 0 success, 1 the request failed (error reply, or the action did not succeed),
-2 bad usage, 3 the bus did not answer (timeout, zero replies: is the stack up?).
+Exit codes: 0 success, 1 the request failed (error reply, the action did not succeed, or
+``status`` finds no live service), 2 bad usage, 3 the bus did not answer (timeout, zero replies: is the stack up?).
 """
 
 from __future__ import annotations
@@ -114,10 +114,9 @@ def main(argv: list[str] | None = None) -> int:
     else:
         for k, v in result.items():
             print(f"{k}: {v}")
-    if args.cmd == "status" and not all(
-        v["alive"] for k, v in result.items() if isinstance(v, dict)
-    ):
-        return EXIT_FAILED if not result.get("sim", {}).get("alive") else EXIT_OK
+    if args.cmd == "status" and not any(v["alive"] for v in result.values() if isinstance(v, dict)):
+        print("grasp status: no zgrasp service is alive on this router", file=sys.stderr)
+        return EXIT_FAILED
     return EXIT_OK
 
 

@@ -8,7 +8,6 @@ import signal
 import threading
 
 import zenoh
-
 from grasp_bus.config import add_zenoh_args, config_from_args
 from grasp_bus.logs import setup_logging
 
@@ -19,7 +18,10 @@ def build_parser() -> argparse.ArgumentParser:
     """The service's flags (zenoh flags included)."""
     p = argparse.ArgumentParser(prog="grasp-sim", description="zgrasp MuJoCo simulator service")
     p.add_argument(
-        "--rate", type=float, default=15.0, help="frame stream rate in Hz; 0 = no stream"
+        "--rate",
+        type=float,
+        default=15.0,
+        help="frame stream rate in Hz; 0 = no stream, negative = as fast as it renders",
     )
     p.add_argument(
         "--pace",
@@ -66,8 +68,8 @@ def main(argv: list[str] | None = None) -> int:
             width=args.size,
             height=args.size,
             stream_encoding=args.stream_encoding,
+            scene_seed=args.seed,
         )
-        svc._scene_seed = args.seed
         log.info("grasp-sim up: %.1f Hz frames, %s pacing", args.rate, args.pace)
         stop.wait()
         svc.close()

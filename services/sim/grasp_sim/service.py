@@ -1,5 +1,6 @@
-"""grasp-sim on the bus: streams frames and state, answers robot/reset/capture/execute/gripper/
-truth/stop queries.
+"""grasp-sim on the bus: streams frames and state, answers the robot and scene queries.
+
+Queries: robot, reset, capture, execute, gripper, truth, stop.
 
 Threads: Zenoh callbacks hand queries to grasp_bus.server's pool; one render thread owns the GL
 contexts (stream frames and capture requests); physics runs inside execute/gripper requests,
@@ -18,7 +19,6 @@ from concurrent.futures import Future
 import cv2
 import numpy as np
 import zenoh
-
 from grasp_bus import keys
 from grasp_bus.errors import BusError, ErrorCode
 from grasp_bus.messages import (
@@ -43,6 +43,7 @@ from grasp_bus.messages import (
     encode,
 )
 from grasp_bus.server import Handler, Service
+
 from grasp_sim.render import FrameRenderer
 from grasp_sim.world import ARM_JOINTS, GRIPPERS, OBJECT_CLASSES, World
 
@@ -51,6 +52,19 @@ log = logging.getLogger("grasp-sim")
 MAX_TRAJECTORY_POINTS = 60_000  # 10 minutes at 100 Hz
 LIMIT_TOL = 1e-6
 VELOCITY_TOL = 1.10  # a sample-to-sample step may exceed max velocity by 10 %
+
+
+def plain(value: object) -> object:
+    """Numpy scalars and arrays (and containers of them) as plain Python, for msgpack."""
+    if isinstance(value, dict):
+        return {str(k): plain(v) for k, v in value.items()}
+    if isinstance(value, (list, tuple)):
+        return [plain(v) for v in value]
+    if isinstance(value, np.ndarray):
+        return plain(value.tolist())
+    if isinstance(value, np.generic):
+        return value.item()
+    return value
 
 
 class SimService:
@@ -65,6 +79,7 @@ class SimService:
         width: int = 224,
         height: int = 224,
         stream_encoding: str = "rgb8",
+        scene_seed: int = -1,
     ) -> None:
         self.session = session
         self.world = world
@@ -78,7 +93,7 @@ class SimService:
         self._closing = threading.Event()
         self._captures: queue.Queue[tuple[Future, str]] = queue.Queue()
         self._seq = 0
-        self._scene_seed = -1
+        self._scene_seed = scene_seed
         self._desc = world.description()
         self._limits = self._joint_limits()
         self.frame_pub = session.declare_publisher(
@@ -194,7 +209,8 @@ class SimService:
             self._render_ready.set()
             return
         self._render_ready.set()
-        period = 1.0 / self.rate if self.rate > 0 else None
+        # rate > 0: that many Hz; rate < 0: as fast as frames render; rate == 0: no stream
+        period = 1.0 / self.rate if self.rate > 0 else (0.0 if self.rate < 0 else None)
         next_t = time.monotonic()
         try:
             while not self._closing.is_set():
@@ -228,7 +244,7 @@ class SimService:
         joints = [
             JointInfo(
                 name=j["name"],
-                kind=j["kind"],
+                kind=j["type"],
                 lower=j["lower"],
                 upper=j["upper"],
                 max_velocity=j["max_velocity"],

@@ -1,0 +1,39 @@
+# zgrasp in containers: the official Zenoh router and one container per service.
+# This file is the one place that wires services together; every service connects to the
+# router by name with multicast scouting off (it does not work on Docker networks).
+#   docker compose up                                  # router + services
+#   docker compose run --rm grasp-operator status      # the CLI against the running stack
+#   docker compose run --rm grasp-operator snapshot /work/out/frame.png
+version: "3.9"
+
+x-service: &service
+  restart: unless-stopped
+  depends_on: [zenoh]
+  environment:
+    GRASP_ZENOH_CONNECT: tcp/zenoh:7447
+    GRASP_LOG_LEVEL: INFO
+
+services:
+  zenoh:
+    image: eclipse/zenoh:1.10.2
+    command: ["--no-multicast-scouting", "-l", "tcp/0.0.0.0:7447"]
+    ports: ["7447:7447"]
+    restart: unless-stopped
+
+  grasp-sim:
+    <<: *service
+    build: {context: ., dockerfile: services/sim/Dockerfile}
+    image: zgrasp/grasp-sim:0.1.0
+    environment:
+      GRASP_ZENOH_CONNECT: tcp/zenoh:7447
+      MUJOCO_GL: egl
+    command: ["--rate", "15", "--pace", "realtime"]
+
+  grasp-operator:
+    build: {context: ., dockerfile: services/operator/Dockerfile}
+    image: zgrasp/grasp-operator:0.1.0
+    profiles: ["cli"]
+    depends_on: [zenoh]
+    environment:
+      GRASP_ZENOH_CONNECT: tcp/zenoh:7447
+    volumes: ["./out:/work/out"]

@@ -1,0 +1,261 @@
+"""Datasets as in the paper's section 2.1, generated from seeded sim scenes.
+
+detection: RGB 224x224 frames from the gripper camera with COCO boxes taken from the
+segmentation render (an occluded object gets its visible box); the last ``--test`` images
+are held out (train.json / test.json).
+angle: square 50x50 crops of the parallelepiped, RGB and binary, made by grasp_bus.crops
+(the code the live system uses), labelled with its angle in [0, 180) in the image frame.
+
+    python -m grasp_sim.dataset detection --n 2195 --test 200 --seed 0 --out data/det
+    python -m grasp_sim.dataset angle --n 2000 --test 200 --seed 0 --out data/angle
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import time
+from pathlib import Path
+
+import cv2
+import numpy as np
+from grasp_bus.crops import binarize, image_angle_deg, square_crop
+from grasp_bus.kinematics import Scara
+from tqdm import tqdm
+
+from grasp_sim.render import FrameRenderer, mask_box, object_masks
+from grasp_sim.world import OBJECT_CLASSES, World
+
+CATEGORIES = [
+    {"id": i + 1, "name": n, "supercategory": "object"} for i, n in enumerate(OBJECT_CLASSES)
+]
+MIN_VISIBLE_PIXELS = 25  # smaller slivers are not annotated (nor expected to be detected)
+
+
+def scene_seed(seed: int, index: int) -> int:
+    """The scene seed of image ``index`` of a dataset made with ``seed`` (stable, documented)."""
+    return int(np.random.SeedSequence([seed, index]).generate_state(1, np.uint64)[0] >> 1)
+
+
+def camera_pose(
+    world: World, kin: Scara, rng: np.random.Generator, height: tuple[float, float], spread: float
+) -> np.ndarray:
+    """An arm pose near the observation pose: TCP moved by up to ``spread`` m, new height, yaw."""
+    x0, y0, _, _ = kin.fk(world.observation_pose())
+    for _ in range(20):
+        x = x0 + rng.uniform(-spread, spread)
+        y = y0 + rng.uniform(-spread, spread)
+        z = rng.uniform(*height)
+        yaw = rng.uniform(-np.pi, np.pi)
+        try:
+            return kin.ik(x, y, z, yaw)
+        except ValueError:
+            continue
+    return world.observation_pose()
+
+
+def render_view(
+    world: World, renderer: FrameRenderer, q: np.ndarray
+) -> tuple[np.ndarray, np.ndarray]:
+    """Put the arm at ``q`` and render RGB and segmentation."""
+    world.teleport_arm(q)
+    g = renderer.snapshot(world, segmentation=True)
+    return renderer.render(g), renderer.render_segmentation(g)
+
+
+def _coco(images: list[dict], anns: list[dict], seed: int, split: str) -> dict:
+    return {
+        "info": {
+            "description": f"zgrasp detection dataset ({split})",
+            "seed": seed,
+            "date_created": time.strftime("%Y-%m-%d"),
+        },
+        "images": images,
+        "annotations": anns,
+        "categories": CATEGORIES,
+        "licenses": [],
+    }
+
+
+def make_detection(
+    n: int, test: int, seed: int, out: Path, distractor_p: float = 0.3, progress: bool = True
+) -> dict:
+    """Write ``n`` images with COCO annotations; the last ``test`` form test.json."""
+    if not 0 <= test <= n:
+        raise ValueError(f"--test must be in 0..{n}, got {test}")
+    (out / "images").mkdir(parents=True, exist_ok=True)
+    world = World()
+    world.reset(0)
+    kin = Scara.from_description(world.description())
+    renderer = FrameRenderer(world)
+    cat_id = {c["name"]: c["id"] for c in CATEGORIES}
+    splits: dict[str, tuple[list, list]] = {"train": ([], []), "test": ([], [])}
+    ann_id = 0
+    t0 = time.monotonic()
+    for i in tqdm(range(n), desc="detection", unit="img", disable=not progress):
+        s = scene_seed(seed, i)
+        rng = np.random.default_rng(s)
+        present = [c for c in OBJECT_CLASSES if rng.random() < 0.85] or [
+            str(rng.choice(OBJECT_CLASSES))
+        ]
+        distractors = int(rng.integers(1, 3)) if rng.random() < distractor_p else 0
+        world.reset(s, objects=present, distractors=distractors)
+        rgb, seg = render_view(world, renderer, camera_pose(world, kin, rng, (0.22, 0.40), 0.04))
+        name = f"images/{i:05d}.png"
+        cv2.imwrite(str(out / name), cv2.cvtColor(rgb, cv2.COLOR_RGB2BGR))
+        split = "test" if i >= n - test else "train"
+        imgs, anns = splits[split]
+        imgs.append(
+            {
+                "id": i,
+                "file_name": name,
+                "width": rgb.shape[1],
+                "height": rgb.shape[0],
+                "scene_seed": s,
+                "gripper": world.gripper,
+                "distractors": distractors,
+            }
+        )
+        for obj, mask in object_masks(world, seg).items():
+            area = int(mask.sum())
+            if obj not in cat_id or area < MIN_VISIBLE_PIXELS:
+                continue
+            x1, y1, x2, y2 = mask_box(mask)
+            ann_id += 1
+            anns.append(
+                {
+                    "id": ann_id,
+                    "image_id": i,
+                    "category_id": cat_id[obj],
+                    "bbox": [x1, y1, x2 - x1, y2 - y1],
+                    "area": float(area),
+                    "iscrowd": 0,
+                }
+            )
+    renderer.close()
+    for split, (imgs, anns) in splits.items():
+        with open(out / f"{split}.json", "w") as f:
+            json.dump(_coco(imgs, anns, seed, split), f)
+    summary = {
+        "kind": "detection",
+        "images": n,
+        "train": n - test,
+        "test": test,
+        "annotations": ann_id,
+        "seed": seed,
+        "seconds": round(time.monotonic() - t0, 1),
+        "out": str(out),
+    }
+    (out / "summary.json").write_text(json.dumps(summary, indent=2))
+    return summary
+
+
+def make_angle(n: int, test: int, seed: int, out: Path, progress: bool = True) -> dict:
+    """Write ``n`` RGB and binary 50x50 crops of the parallelepiped with angle labels."""
+    if not 0 <= test <= n:
+        raise ValueError(f"--test must be in 0..{n}, got {test}")
+    for sub in ("rgb", "binary"):
+        (out / sub).mkdir(parents=True, exist_ok=True)
+    world = World()
+    world.reset(0)
+    kin = Scara.from_description(world.description())
+    renderer = FrameRenderer(world)
+    rows = []
+    t0 = time.monotonic()
+    bar = tqdm(total=n, desc="angle", unit="crop", disable=not progress)
+    attempt = 0
+    while len(rows) < n:
+        s = scene_seed(seed, attempt)
+        attempt += 1
+        rng = np.random.default_rng(s)
+        world.reset(s, objects=list(OBJECT_CLASSES))
+        rgb, seg = render_view(world, renderer, camera_pose(world, kin, rng, (0.15, 0.40), 0.06))
+        mask = object_masks(world, seg).get("parallelepiped")
+        if mask is None or mask.sum() < 150:
+            continue
+        box = mask_box(mask)
+        h, w = mask.shape
+        if box[0] <= 0 or box[1] <= 0 or box[2] >= w or box[3] >= h:
+            continue  # cut by the image edge: its visible shape does not show its angle
+        obj = next(o for o in world.object_states() if o.name == "parallelepiped")
+        _, cam_rot = world.camera_pose()
+        angle = image_angle_deg(np.array([np.cos(obj.yaw), np.sin(obj.yaw), 0.0]), cam_rot)
+        crop = square_crop(rgb, box)
+        i = len(rows)
+        name = f"{i:05d}.png"
+        cv2.imwrite(str(out / "rgb" / name), cv2.cvtColor(crop, cv2.COLOR_RGB2BGR))
+        cv2.imwrite(str(out / "binary" / name), binarize(crop))
+        rows.append(
+            {
+                "file": name,
+                "angle_deg": round(angle, 4),
+                "scene_seed": s,
+                "split": "test" if i >= n - test else "train",
+                "box": [round(v, 1) for v in box],
+            }
+        )
+        bar.update(1)
+    bar.close()
+    renderer.close()
+    with open(out / "labels.json", "w") as f:
+        json.dump({"seed": seed, "size": 50, "crops": rows}, f)
+    summary = {
+        "kind": "angle",
+        "crops": n,
+        "train": n - test,
+        "test": test,
+        "seed": seed,
+        "scenes_tried": attempt,
+        "seconds": round(time.monotonic() - t0, 1),
+        "out": str(out),
+    }
+    (out / "summary.json").write_text(json.dumps(summary, indent=2))
+    return summary
+
+
+def main(argv: list[str] | None = None) -> int:
+    """CLI: generate one dataset and print a JSON summary."""
+    p = argparse.ArgumentParser(
+        prog="python -m grasp_sim.dataset", description=__doc__.split("\n\n")[0]
+    )
+    p.add_argument("kind", choices=["detection", "angle"])
+    p.add_argument(
+        "--n", type=int, required=True, help="number of images (detection) or crops (angle)"
+    )
+    p.add_argument(
+        "--test", type=int, default=0, help="how many of them are held out (the last ones)"
+    )
+    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--out", type=Path, required=True)
+    p.add_argument(
+        "--distractor-p",
+        type=float,
+        default=0.3,
+        help="detection: fraction of scenes with unknown distractor objects",
+    )
+    p.add_argument("--no-progress", action="store_true")
+    args = p.parse_args(argv)
+    os.environ.setdefault("MUJOCO_GL", "egl")
+    try:
+        if args.kind == "detection":
+            summary = make_detection(
+                args.n,
+                args.test,
+                args.seed,
+                args.out,
+                args.distractor_p,
+                progress=not args.no_progress,
+            )
+        else:
+            summary = make_angle(
+                args.n, args.test, args.seed, args.out, progress=not args.no_progress
+            )
+    except ValueError as err:
+        p.error(str(err))
+    print(json.dumps(summary))
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())

@@ -1,0 +1,76 @@
+import json
+import os
+
+import cv2
+import numpy as np
+
+os.environ.setdefault("MUJOCO_GL", "egl")
+
+from grasp_bus.crops import angle_error_deg, binarize, image_angle_deg, square_crop  # noqa: E402
+from grasp_sim.dataset import make_angle, make_detection, scene_seed  # noqa: E402
+
+
+def test_detection_dataset_is_valid_coco(tmp_path):
+    from pycocotools.coco import COCO
+
+    summary = make_detection(8, 3, seed=5, out=tmp_path, progress=False)
+    assert summary["train"] == 5 and summary["test"] == 3
+    for split, n in (("train", 5), ("test", 3)):
+        coco = COCO(str(tmp_path / f"{split}.json"))
+        assert len(coco.getImgIds()) == n
+        assert {c["name"] for c in coco.loadCats(coco.getCatIds())} == {
+            "cylinder",
+            "parallelepiped",
+            "toroid",
+        }
+        for ann in coco.loadAnns(coco.getAnnIds()):
+            x, y, w, h = ann["bbox"]
+            assert x >= 0 and y >= 0 and x + w <= 224 and y + h <= 224 and w > 0 and h > 0
+    train = json.loads((tmp_path / "train.json").read_text())
+    assert len(train["annotations"]) >= 5  # most images show most objects
+    img = cv2.imread(str(tmp_path / train["images"][0]["file_name"]))
+    assert img.shape == (224, 224, 3)
+
+
+def test_detection_dataset_is_reproducible(tmp_path):
+    a, b = tmp_path / "a", tmp_path / "b"
+    make_detection(3, 1, seed=9, out=a, progress=False)
+    make_detection(3, 1, seed=9, out=b, progress=False)
+    for name in ("images/00000.png", "images/00002.png"):
+        assert (a / name).read_bytes() == (b / name).read_bytes()
+    ja, jb = json.loads((a / "train.json").read_text()), json.loads((b / "train.json").read_text())
+    assert ja["annotations"] == jb["annotations"]
+
+
+def test_angle_dataset_crops_and_labels(tmp_path):
+    make_angle(6, 2, seed=3, out=tmp_path, progress=False)
+    labels = json.loads((tmp_path / "labels.json").read_text())["crops"]
+    assert len(labels) == 6 and [r["split"] for r in labels].count("test") == 2
+    for r in labels:
+        assert 0 <= r["angle_deg"] < 180
+        rgb = cv2.imread(str(tmp_path / "rgb" / r["file"]))
+        binary = cv2.imread(str(tmp_path / "binary" / r["file"]), cv2.IMREAD_GRAYSCALE)
+        assert rgb.shape == (50, 50, 3) and binary.shape == (50, 50)
+        assert set(np.unique(binary)) <= {0, 255} and 0.05 < (binary > 0).mean() < 0.9
+
+
+def test_crop_helpers():
+    img = np.zeros((100, 100, 3), np.uint8)
+    img[40:60, 20:80] = 200
+    crop = square_crop(img, (20, 40, 80, 60))
+    assert crop.shape == (50, 50, 3)
+    b = binarize(crop)
+    assert b[25, 25] == 255 and b[2, 25] == 0
+    edge = square_crop(img, (0, 0, 10, 30))  # partly outside the image: padded, not failing
+    assert edge.shape == (50, 50, 3)
+    # a camera looking straight down with image-up = world +y: world x is 0 deg, world y 90 deg
+    r = np.eye(3)
+    assert image_angle_deg(np.array([1.0, 0, 0]), r) == 0.0
+    assert image_angle_deg(np.array([0, 1.0, 0]), r) == 90.0
+    assert image_angle_deg(np.array([-1.0, -1.0, 0]), r) == 45.0
+    assert angle_error_deg(179.0, 1.0) == -2.0 and angle_error_deg(1.0, 179.0) == 2.0
+
+
+def test_scene_seeds_are_stable_and_distinct():
+    assert scene_seed(0, 0) == scene_seed(0, 0)
+    assert len({scene_seed(0, i) for i in range(100)}) == 100

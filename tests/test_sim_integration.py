@@ -1,0 +1,209 @@
+"""grasp-sim as a real process behind a real router: streams, queries and error replies."""
+
+import threading
+import time
+
+import msgspec
+import numpy as np
+import pytest
+from grasp_bus import keys
+from grasp_bus.client import call, call_retry
+from grasp_bus.errors import BusError, ErrorCode
+from grasp_bus.kinematics import min_jerk
+from grasp_bus.messages import (
+    CaptureRequest,
+    ExecuteReply,
+    ExecuteRequest,
+    Frame,
+    GripperReply,
+    GripperRequest,
+    ResetRequest,
+    RobotDescription,
+    RobotState,
+    SceneReply,
+    TruthReply,
+    decode,
+)
+from grasp_bus.testing import start_service
+
+ARM = ["shoulder", "elbow", "lift", "wrist"]
+
+
+@pytest.fixture(scope="module")
+def sim(router, tmp_path_factory):
+    proc = start_service(
+        "grasp_sim.main",
+        router,
+        "sim",
+        ["--rate", "20", "--pace", "fast"],
+        str(tmp_path_factory.mktemp("sim")),
+    )
+    yield proc
+    proc.stop()
+
+
+def capture(session) -> Frame:
+    return call_retry(session, keys.SIM_CAPTURE, CaptureRequest(), Frame, timeout=10)
+
+
+def still_serves(session, sim):
+    assert sim.alive(), sim.log()
+    assert capture(session).image.width == 224
+
+
+def test_frames_stream(sim, session):
+    frames = []
+    sub = session.declare_subscriber(
+        keys.SIM_FRAME, lambda s: frames.append(decode(s.payload.to_bytes(), Frame))
+    )
+    deadline = time.monotonic() + 10
+    while len(frames) < 5 and time.monotonic() < deadline:
+        time.sleep(0.05)
+    sub.undeclare()
+    assert len(frames) >= 5, "fewer than 5 frames in 10 s"
+    f = frames[-1]
+    assert (f.image.width, f.image.height, f.image.encoding) == (224, 224, "rgb8")
+    assert f.image.to_array().std() > 5  # not a blank image
+    assert [x.seq for x in frames] == sorted(x.seq for x in frames)
+    assert 50 < f.camera.fx < 500 and f.camera.cx == pytest.approx(112)
+
+
+def test_reset_same_seed_gives_identical_frames(sim, session):
+    reps, imgs = [], []
+    for seed in (11, 11, 12):
+        reps.append(
+            call_retry(session, keys.SIM_RESET, ResetRequest(seed=seed), SceneReply, timeout=10)
+        )
+        imgs.append(capture(session).image.data)
+    assert reps[0] == reps[1]
+    assert imgs[0] == imgs[1]
+    assert imgs[0] != imgs[2]
+
+
+def test_robot_description_and_truth(sim, session):
+    call_retry(
+        session, keys.SIM_RESET, ResetRequest(seed=3, gripper="three"), SceneReply, timeout=10
+    )
+    desc = call_retry(session, keys.SIM_ROBOT, None, RobotDescription)
+    assert [j.name for j in desc.joints][:4] == ARM and desc.gripper == "three"
+    assert all(j.lower < j.upper and j.max_velocity > 0 for j in desc.joints)
+    truth = call(session, keys.SIM_TRUTH, None, TruthReply)
+    assert {o.name for o in truth.objects} >= {"cylinder", "parallelepiped", "toroid"}
+
+
+def _small_move(session, d_shoulder=0.15):
+    desc = call_retry(session, keys.SIM_ROBOT, None, RobotDescription)
+    q0 = np.array(capture(session).arm_q)
+    q1 = q0.copy()
+    q1[0] += d_shoulder
+    t = np.arange(0, 1.0 + 1e-9, desc.control_dt)
+    pts = min_jerk(q0, q1, t, 1.0)
+    return q0, q1, ExecuteRequest(points=pts.tolist(), dt=desc.control_dt)
+
+
+def test_execute_tracks_a_small_trajectory(sim, session):
+    call_retry(session, keys.SIM_RESET, ResetRequest(seed=5), SceneReply, timeout=10)
+    _, q1, req = _small_move(session)
+    rep = call(session, keys.SIM_EXECUTE, req, ExecuteReply, timeout=20)
+    assert rep.samples == len(req.points)
+    assert np.allclose(rep.final_q, q1, atol=2e-3)
+    assert max(rep.max_tracking_error) < 0.05
+    assert np.allclose(capture(session).arm_q, q1, atol=2e-3)
+
+
+def test_gripper_open_close(sim, session):
+    call_retry(session, keys.SIM_RESET, ResetRequest(seed=6, gripper="two"), SceneReply, timeout=10)
+    closed = call(
+        session, keys.SIM_GRIPPER, GripperRequest(command="close"), GripperReply, timeout=10
+    )
+    opened = call(
+        session, keys.SIM_GRIPPER, GripperRequest(command="open"), GripperReply, timeout=10
+    )
+    assert opened.opening > closed.opening + 0.02 and opened.held is None
+
+
+def _raw_execute(points, dt=0.01):
+    return msgspec.msgpack.encode({"points": points, "dt": dt})
+
+
+@pytest.mark.parametrize(
+    "key,payload,code,text",
+    [
+        (keys.SIM_EXECUTE, b"\xa5hello", ErrorCode.BAD_REQUEST, "not a valid ExecuteRequest"),
+        (keys.key("sim", "execute", "v0"), None, ErrorCode.VERSION_MISMATCH, "speaks v1"),
+        (
+            keys.SIM_RESET,
+            msgspec.msgpack.encode({"seed": 1, "objects": ["banana"]}),
+            ErrorCode.BAD_REQUEST,
+            "unknown object 'banana'",
+        ),
+        (
+            keys.SIM_RESET,
+            msgspec.msgpack.encode({"seed": 1, "gripper": "five"}),
+            ErrorCode.BAD_REQUEST,
+            "unknown gripper 'five'",
+        ),
+        (keys.SIM_CAPTURE, b"\x00" * (5 * 1024 * 1024), ErrorCode.PAYLOAD_TOO_LARGE, "exceeds"),
+        (
+            keys.SIM_GRIPPER,
+            msgspec.msgpack.encode({"command": "squeeze"}),
+            ErrorCode.BAD_REQUEST,
+            "squeeze",
+        ),
+    ],
+)
+def test_bad_requests_get_clear_errors(sim, session, key, payload, code, text):
+    still_serves(session, sim)
+    with pytest.raises(BusError) as e:
+        call(session, key, None, SceneReply, timeout=10, payload=payload)
+    assert e.value.code == code and text in e.value.message, e.value
+    still_serves(session, sim)
+
+
+def test_nan_and_out_of_limit_trajectories_do_not_move_the_arm(sim, session):
+    call_retry(session, keys.SIM_RESET, ResetRequest(seed=8), SceneReply, timeout=10)
+    desc = call_retry(session, keys.SIM_ROBOT, None, RobotDescription)
+    q0 = capture(session).arm_q
+    nan_pts = [list(q0), [q0[0], float("nan"), q0[2], q0[3]]]
+    with pytest.raises(BusError, match="NaN") as e:
+        call(session, keys.SIM_EXECUTE, None, ExecuteReply, payload=_raw_execute(nan_pts))
+    assert e.value.code == ErrorCode.BAD_REQUEST
+    lift = desc.joints[2]
+    far = [[q0[0], q0[1], lift.upper + 0.05, q0[3]]]
+    with pytest.raises(BusError, match="joint lift") as e:
+        call(
+            session, keys.SIM_EXECUTE, ExecuteRequest(points=far, dt=desc.control_dt), ExecuteReply
+        )
+    assert e.value.code == ErrorCode.OUT_OF_LIMITS
+    jump = [list(q0), [q0[0] + 1.0, q0[1], q0[2], q0[3]]]
+    with pytest.raises(BusError, match="moves at") as e:
+        call(
+            session, keys.SIM_EXECUTE, ExecuteRequest(points=jump, dt=desc.control_dt), ExecuteReply
+        )
+    assert np.allclose(capture(session).arm_q, q0, atol=1e-6), "a rejected trajectory moved the arm"
+    still_serves(session, sim)
+
+
+def test_second_motion_while_busy_is_refused(sim, session):
+    call_retry(session, keys.SIM_RESET, ResetRequest(seed=9), SceneReply, timeout=10)
+    _, _, req = _small_move(session, 0.3)
+    req = ExecuteRequest(points=req.points + [req.points[-1]] * 30000, dt=req.dt)  # 5 min of sim
+    busy = threading.Event()
+    sub = session.declare_subscriber(
+        keys.SIM_STATE,
+        lambda s: busy.set() if decode(s.payload.to_bytes(), RobotState).busy else None,
+    )
+    results = []
+    t = threading.Thread(
+        target=lambda: results.append(
+            call(session, keys.SIM_EXECUTE, req, ExecuteReply, timeout=60)
+        )
+    )
+    t.start()
+    assert busy.wait(20), "the sim never reported busy while executing"
+    with pytest.raises(BusError) as e:
+        call(session, keys.SIM_GRIPPER, GripperRequest(command="close"), GripperReply, timeout=10)
+    t.join()
+    sub.undeclare()
+    assert e.value.code == ErrorCode.BUSY and "arm is executing" in e.value.message
+    assert results and results[0].samples == len(req.points)

@@ -1,0 +1,112 @@
+"""The local stack and the operator CLI as a user runs them: real processes, real router."""
+
+import json
+import os
+import re
+import signal
+import subprocess
+import sys
+import time
+
+import cv2
+import pytest
+from grasp_bus.testing import free_port
+
+PY = sys.executable
+
+
+def _pid_alive(pid: int) -> bool:
+    try:
+        os.kill(pid, 0)
+    except ProcessLookupError:
+        return False
+    # a zombie still answers kill(0): look at its state
+    try:
+        with open(f"/proc/{pid}/stat") as f:
+            return f.read().split(")")[-1].split()[0] != "Z"
+    except FileNotFoundError:
+        return False
+
+
+def _grasp(*args, endpoint, timeout=60):
+    return subprocess.run(
+        [PY, "-m", "grasp_operator", "-e", endpoint, *args],
+        capture_output=True,
+        text=True,
+        timeout=timeout,
+    )
+
+
+def test_cli_without_router_exits_3_with_a_message():
+    endpoint = f"tcp/127.0.0.1:{free_port()}"
+    r = _grasp("--timeout", "1", "status", endpoint=endpoint)
+    assert r.returncode == 3
+    assert "cannot reach the zenoh router" in r.stderr
+
+
+def test_cli_usage_error_exits_2():
+    r = _grasp("reset", "--seed", "x", endpoint="tcp/127.0.0.1:1")
+    assert r.returncode == 2 and "invalid int value" in r.stderr
+
+
+def test_stack_then_runs_cli_and_leaves_no_process(tmp_path):
+    endpoint = f"tcp/127.0.0.1:{free_port()}"
+    out = tmp_path / "frame.png"
+    cmd = (
+        f"{PY} -m grasp_operator --json status > {tmp_path}/status.json && "
+        f"{PY} -m grasp_operator reset --seed 4 --gripper three && "
+        f"{PY} -m grasp_operator snapshot {out}"
+    )
+    r = subprocess.run(
+        [PY, "-m", "grasp_bus.stack", "-l", endpoint, "--services", "sim", "--then", cmd],
+        capture_output=True,
+        text=True,
+        timeout=180,
+    )
+    assert r.returncode == 0, r.stderr[-3000:]
+    status = json.loads((tmp_path / "status.json").read_text())
+    assert status["ok"] and status["sim"]["alive"]
+    img = cv2.imread(str(out))
+    assert img is not None and img.shape == (224, 224, 3) and img.std() > 5
+    pids = [int(p) for p in re.findall(r"started \w+ \(pid (\d+)\)", r.stderr)]
+    assert len(pids) == 2
+    assert not any(_pid_alive(p) for p in pids)
+
+
+def test_stack_stops_everything_on_sigterm(tmp_path):
+    endpoint = f"tcp/127.0.0.1:{free_port()}"
+    log = open(tmp_path / "stack.log", "w+")  # noqa: SIM115 (closed in finally)
+    proc = subprocess.Popen(
+        [PY, "-m", "grasp_bus.stack", "-l", endpoint, "--services", "sim"],
+        stdout=log,
+        stderr=subprocess.STDOUT,
+        start_new_session=True,
+    )
+    try:
+        deadline = time.monotonic() + 120
+        text = ""
+        while "stack ready" not in text:
+            assert time.monotonic() < deadline, text[-2000:]
+            assert proc.poll() is None, text[-2000:]
+            time.sleep(0.2)
+            text = (tmp_path / "stack.log").read_text()
+        pids = [int(p) for p in re.findall(r"started \w+ \(pid (\d+)\)", text)]
+        assert len(pids) == 2 and all(_pid_alive(p) for p in pids)
+        r = _grasp("status", endpoint=endpoint)
+        assert r.returncode == 0 and "alive" in r.stdout
+        proc.send_signal(signal.SIGTERM)
+        assert proc.wait(timeout=30) == 0
+        assert not any(_pid_alive(p) for p in pids)
+        r = _grasp("--timeout", "1", "status", endpoint=endpoint)
+        assert r.returncode == 3
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+            proc.wait()
+        log.close()
+
+
+@pytest.mark.parametrize("args,code,text", [(["--gripper", "five"], 2, "invalid choice")])
+def test_cli_rejects_bad_gripper(args, code, text):
+    r = _grasp("reset", "--seed", "1", *args, endpoint="tcp/127.0.0.1:1")
+    assert r.returncode == code and text in r.stderr
