@@ -29,12 +29,24 @@ for s in services/detector services/angle services/planner; do
 done
 stamp=.venv/.zgrasp-stamp
 want=$(cat requirements.txt "${services[@]/%//pyproject.toml}" | sha256sum | cut -d' ' -f1)
+quiet() {  # run a command; show its output only if it fails
+  local log
+  log=$(mktemp)
+  if ! "$@" >"$log" 2>&1; then
+    grep -v '^WARNING: Location' "$log" | tail -n 40 >&2
+    rm -f "$log"
+    echo "bootstrap: failed: $*" >&2
+    exit 1
+  fi
+  rm -f "$log"
+}
 if [ "$(cat "$stamp" 2>/dev/null)" != "$want" ]; then
-  .venv/bin/python -m pip install -q --upgrade pip 2>&1 | grep -v '^WARNING: Location' || true
-  .venv/bin/python -m pip install -q -r requirements.txt 2>&1 | grep -v '^WARNING: Location' || true
+  echo "bootstrap: installing requirements and services into .venv (first run takes a few minutes)"
+  quiet .venv/bin/python -m pip install --upgrade pip
+  quiet .venv/bin/python -m pip install -r requirements.txt
   editable=()
   for s in "${services[@]}"; do editable+=(-e "$s"); done
-  .venv/bin/python -m pip install -q --no-deps "${editable[@]}" 2>&1 | grep -v -E '^WARNING: Location|WheelFile|^\s*!!|^\s*$|\*\*\*|SetuptoolsDeprecation|Please |See |deprecated|#' || true
-  .venv/bin/python -c "import grasp_bus, grasp_sim, grasp_operator, torch, mujoco, zenoh" 
+  quiet .venv/bin/python -m pip install --no-deps "${editable[@]}"
+  .venv/bin/python -c "import grasp_bus, grasp_sim, grasp_operator, torch, mujoco, zenoh"
   echo "$want" > "$stamp"
 fi

@@ -24,6 +24,9 @@ class FrameRenderer:
 
     def __init__(self, world: World, width: int = DEFAULT_SIZE, height: int = DEFAULT_SIZE) -> None:
         self.width, self.height = width, height
+        for m in world.models.values():  # the offscreen buffer is sized for 224x224 in the MJCF
+            m.vis.global_.offwidth = max(m.vis.global_.offwidth, width)
+            m.vis.global_.offheight = max(m.vis.global_.offheight, height)
         self._rgb = {g: mujoco.Renderer(m, height, width) for g, m in world.models.items()}
         self._seg: dict[str, mujoco.Renderer] = {}
         self._models = world.models

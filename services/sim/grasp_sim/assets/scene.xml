@@ -11,8 +11,9 @@
   <size memory="8M"/>
 
   <visual>
-    <global offwidth="640" offheight="480"/>
-    <quality shadowsize="4096"/>
+    <!-- sized for the 224x224 gripper camera: software GL (llvmpipe) pays per pixel -->
+    <global offwidth="224" offheight="224"/>
+    <quality shadowsize="1024" offsamples="0"/>
     <headlight ambient="0.15 0.15 0.15" diffuse="0.25 0.25 0.25" specular="0 0 0"/>
     <map znear="0.01" shadowclip="0.5"/>
   </visual>
