@@ -177,6 +177,7 @@ class ResetRequest(Message, kw_only=True, forbid_unknown_fields=True):
     gripper: str | None = None
     objects: list[str] | None = None
     distractors: int = 0
+    poses: dict[str, list[float]] | None = None  # name -> (x, y, yaw) instead of the drawn pose
 
     def validate(self) -> None:
         if not 0 <= self.distractors <= 8:

@@ -15,17 +15,20 @@ import sys
 import time
 
 import numpy as np
+from grasp_bus.grasping import (
+    APPROACH_Z,
+    HOLD_S,
+    LIFT,
+    SUCCESS_RISE,
+    grasp_height,
+    grasp_yaw,
+    lift_for_height,
+)
 from grasp_bus.kinematics import Scara, min_jerk
 
 from grasp_sim.world import GRIPPERS, OBJECT_CLASSES, World
 
 log = logging.getLogger(__name__)
-
-APPROACH_Z = 0.16  # TCP height above the object before the vertical descent (fingers clear all)
-GRASP_CLEARANCE = 0.003  # fingertips this far above the table top at the grasp
-LIFT = 0.10  # vertical lift after closing
-HOLD_S = 2.0  # hold time before judging
-SUCCESS_RISE = 0.08  # object centre must end this far above its rest height
 
 
 def _scara(world: World) -> Scara:
@@ -65,23 +68,6 @@ def move_joints(
     return t
 
 
-def grasp_yaw(world: World, obj: str, obj_yaw: float) -> tuple[float, float]:
-    """Tool yaw for grasping obj and the yaw symmetry IK may exploit (0 = any yaw).
-
-    'two' pinches the parallelepiped across its short side (tool x along body y); 'three'
-    puts finger 0 on the middle of a long face and fingers 1, 2 on the opposite vertical edges.
-    Cylinder and toroid (enclosed from outside) are rotationally symmetric.
-    """
-    desc = world.description()
-    if obj != "parallelepiped":
-        return 0.0, 0.0
-    if desc["fingers"] == 2:
-        return obj_yaw + math.pi / 2, math.pi
-    # finger 0 opens along tool angle a0; want it along the body +/-y axis (obj_yaw + pi/2)
-    a0 = math.radians(desc["finger_angles_deg"][0])
-    return obj_yaw + math.pi / 2 - a0, math.pi / 3
-
-
 def run_episode(world: World, seed: int, obj: str, gripper: str) -> dict:
     """One ground-truth pick of obj with gripper in scene seed; returns a result dict."""
     t0 = time.perf_counter()
@@ -90,14 +76,14 @@ def run_episode(world: World, seed: int, obj: str, gripper: str) -> dict:
     desc = world.description()
     state = next(s for s in world.object_states() if s.name == obj)
     rest_z = float(state.pos[2])
-    yaw, sym = grasp_yaw(world, obj, state.yaw)
+    yaw, sym = grasp_yaw(desc, obj, state.yaw)
     x, y = float(state.pos[0]), float(state.pos[1])
-    z_grasp = desc["table_top_z"] + desc["tcp_to_fingertip"] + GRASP_CLEARANCE
+    z_grasp = grasp_height(desc)
     result = {"seed": seed, "object": obj, "gripper": gripper, "success": False}
     try:
         q_above = scara.ik(x, y, APPROACH_Z, yaw, yaw_symmetry=sym, q_ref=world.arm_q())
         q_grasp = q_above.copy()
-        q_grasp[2] = (z_grasp - desc["tcp_z0"]) / desc["lift_sign"]
+        q_grasp[2] = lift_for_height(desc, z_grasp)
         q_lift = q_grasp.copy()
         q_lift[2] += LIFT / desc["lift_sign"]
     except ValueError as exc:

@@ -285,6 +285,7 @@ class SimService:
                         gripper=req.gripper,
                         objects=req.objects,
                         distractors=req.distractors,
+                        poses=req.poses,
                     )
                 except ValueError as err:
                     raise BusError(ErrorCode.BAD_REQUEST, str(err)) from None

@@ -478,8 +478,14 @@ class World:
         gripper: str | None = None,
         objects: Sequence[str] | None = None,
         distractors: int | None = None,
+        poses: dict[str, Sequence[float]] | None = None,
     ) -> SceneInfo:
-        """New seeded scene; all randomness from default_rng(seed), identical for identical args."""
+        """New seeded scene; all randomness from default_rng(seed), identical for identical args.
+
+        The gripper is drawn from the seed even when given, so one seed is one object layout
+        whichever gripper is mounted. ``poses`` places named objects at (x, y, yaw) instead of
+        their drawn pose (tests use it, e.g. to put an object out of reach).
+        """
         if gripper is not None and gripper not in GRIPPERS:
             raise ValueError(f"unknown gripper {gripper!r}; expected one of {GRIPPERS}")
         if isinstance(objects, str):
@@ -494,14 +500,22 @@ class World:
             raise ValueError(f"distractors must be in [0, {len(DISTRACTORS)}], got {distractors}")
         seed = int(seed)
         rng = np.random.default_rng(seed)
-        if gripper is None:
-            gripper = GRIPPERS[int(rng.integers(len(GRIPPERS)))]
+        drawn_gripper = GRIPPERS[int(rng.integers(len(GRIPPERS)))]
+        gripper = drawn_gripper if gripper is None else gripper
         picked = sorted(int(i) for i in rng.choice(len(DISTRACTORS), size=k, replace=False))
         extra = [DISTRACTORS[i] for i in picked]
         scene = present + extra
         xy = self._place(rng, scene)
         yaws = rng.uniform(-math.pi, math.pi, size=len(scene))
         colours = [self._random_colour(rng) for _ in scene]
+        for name, pose in (poses or {}).items():
+            if name not in scene:
+                raise ValueError(f"pose given for {name!r}, which is not in the scene {scene}")
+            if len(pose) != 3 or not np.all(np.isfinite(pose)):
+                raise ValueError(f"pose of {name!r} must be finite (x, y, yaw), got {list(pose)}")
+            j = scene.index(name)
+            xy[j] = np.array(pose[:2], dtype=float)
+            yaws[j] = float(pose[2])
 
         self.gripper = gripper
         self.model = m = self.models[gripper]

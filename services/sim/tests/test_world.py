@@ -186,3 +186,25 @@ def test_description_fixture_up_to_date(world: World) -> None:
         d = world.description()
         assert d["tcp_z0"] == pytest.approx(current["tcp_z0"])
         assert d["camera_offset_tool"] == pytest.approx(current["camera_offset_tool"])
+
+
+def test_one_seed_is_one_layout_whichever_gripper():
+    w = World()
+    w.reset(21, gripper="two")
+    a = {o.name: o.pos.copy() for o in w.object_states()}
+    w.reset(21, gripper="three")
+    b = {o.name: o.pos.copy() for o in w.object_states()}
+    assert a.keys() == b.keys()
+    for name in a:
+        assert np.allclose(a[name][:2], b[name][:2], atol=1e-6)
+
+
+def test_poses_override_and_their_errors():
+    w = World()
+    w.reset(2, poses={"cylinder": [0.62, 0.0, 0.3]})
+    cyl = next(o for o in w.object_states() if o.name == "cylinder")
+    assert np.allclose(cyl.pos[:2], [0.62, 0.0], atol=2e-3)
+    with pytest.raises(ValueError, match="not in the scene"):
+        w.reset(2, objects=["toroid"], poses={"cylinder": [0.3, 0.0, 0.0]})
+    with pytest.raises(ValueError, match="finite"):
+        w.reset(2, poses={"cylinder": [0.3, float("nan"), 0.0]})
