@@ -6,6 +6,7 @@ import time
 import msgspec
 import numpy as np
 import pytest
+
 from grasp_bus import keys
 from grasp_bus.client import call, call_retry
 from grasp_bus.errors import BusError, ErrorCode

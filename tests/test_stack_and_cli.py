@@ -10,6 +10,7 @@ import time
 
 import cv2
 import pytest
+
 from grasp_bus.testing import free_port
 
 PY = sys.executable

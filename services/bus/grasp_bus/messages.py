@@ -358,6 +358,62 @@ class ReloadReply(Message, kw_only=True, forbid_unknown_fields=True):
     previous: str
 
 
+# --- planner ---------------------------------------------------------------------------
+
+OBJECT_NAMES = ("cylinder", "parallelepiped", "toroid")
+
+
+class GraspRequest(Message, kw_only=True, forbid_unknown_fields=True):
+    """Pick the named object; ``gripper`` set to another tool rebuilds the scene with it."""
+
+    object: str
+    gripper: str | None = None
+    place_back: bool = True  # put the object down again after verifying the hold
+    refine: bool = True  # look again from above the object before descending
+    hold_s: float = 1.0  # how long the lifted object must stay held
+
+    def validate(self) -> None:
+        if self.object not in OBJECT_NAMES:
+            raise _bad(f"unknown object {self.object!r} (known: {', '.join(OBJECT_NAMES)})")
+        if self.gripper is not None and self.gripper not in ("two", "three"):
+            raise _bad(f"unknown gripper {self.gripper!r} (known: two, three)")
+        if not (math.isfinite(self.hold_s) and 0.0 <= self.hold_s <= 30.0):
+            raise _bad(f"hold_s must be in [0, 30] s, got {self.hold_s}")
+
+
+class Stage(Message, kw_only=True, forbid_unknown_fields=True):
+    """One step of a pick and how long it took."""
+
+    name: str
+    duration_s: float
+    ok: bool
+    detail: str = ""
+
+
+class ErrorInfo(Message, kw_only=True, forbid_unknown_fields=True):
+    """Why a pick failed (the same code set as error replies)."""
+
+    code: str
+    message: str
+
+
+class GraspResult(Message, kw_only=True, forbid_unknown_fields=True):
+    """The outcome of a pick, stage by stage."""
+
+    success: bool
+    object: str
+    gripper: str
+    stages: list[Stage]
+    error: ErrorInfo | None = None
+    position: list[float] | None = None  # estimated object position (world, m)
+    yaw_deg: float | None = None  # estimated object yaw (parallelepiped), world frame
+    held: str | None = None
+    cycle_s: float = 0.0  # wall time of the whole pick
+    compute_ms: float = 0.0  # planning + perception (detect/angle calls) wall time
+    plan_ms: float = 0.0  # IK and Ruckig alone
+    models: dict[str, str] = msgspec.field(default_factory=dict)
+
+
 # --- errors ----------------------------------------------------------------------------
 
 

@@ -2,6 +2,7 @@ import argparse
 import json
 
 import pytest
+
 from grasp_bus.config import DEFAULT_ENDPOINT, add_zenoh_args, config_from_args, make_config
 
 

@@ -12,6 +12,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+
 from grasp_bus.kinematics import Scara, min_jerk, wrap_angle
 
 FIXTURE = Path(__file__).parent / "data" / "scara_description.json"

@@ -3,6 +3,7 @@ import math
 import msgspec
 import numpy as np
 import pytest
+
 from grasp_bus import keys
 from grasp_bus.errors import BusError, ErrorCode
 from grasp_bus.messages import (

@@ -5,6 +5,7 @@ import time
 
 import pytest
 import zenoh
+
 from grasp_bus import keys
 from grasp_bus.client import alive_instances, call, call_retry, wait_alive
 from grasp_bus.config import make_config

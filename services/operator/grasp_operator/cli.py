@@ -12,11 +12,19 @@ import sys
 import time
 
 import zenoh
+
 from grasp_bus import keys
 from grasp_bus.client import alive_instances, call_retry
 from grasp_bus.config import add_zenoh_args, config_from_args
 from grasp_bus.errors import BusError, ErrorCode
-from grasp_bus.messages import CaptureRequest, Frame, ResetRequest, SceneReply
+from grasp_bus.messages import (
+    CaptureRequest,
+    Frame,
+    GraspRequest,
+    GraspResult,
+    ResetRequest,
+    SceneReply,
+)
 
 EXIT_OK, EXIT_FAILED, EXIT_USAGE, EXIT_NO_BUS = 0, 1, 2, 3
 
@@ -67,6 +75,66 @@ def cmd_snapshot(session: zenoh.Session, args: argparse.Namespace) -> dict:
     }
 
 
+def _result_dict(res: GraspResult) -> dict:
+    return {
+        "success": res.success,
+        "object": res.object,
+        "gripper": res.gripper,
+        "position": res.position,
+        "yaw_deg": res.yaw_deg,
+        "held": res.held,
+        "cycle_s": round(res.cycle_s, 3),
+        "compute_ms": round(res.compute_ms, 1),
+        "stages": [
+            {
+                "name": st.name,
+                "duration_s": round(st.duration_s, 3),
+                "ok": st.ok,
+                "detail": st.detail,
+            }
+            for st in res.stages
+        ],
+        "error": None
+        if res.error is None
+        else {"code": res.error.code, "message": res.error.message},
+        "models": res.models,
+    }
+
+
+def cmd_pick(session: zenoh.Session, args: argparse.Namespace) -> dict:
+    """Ask the planner to pick an object; a failed pick raises with the planner's reason."""
+    req = GraspRequest(
+        object=args.object,
+        gripper=args.gripper,
+        place_back=not args.no_place,
+        refine=not args.no_refine,
+    )
+    res = call_retry(session, keys.PLANNER_GRASP, req, GraspResult, timeout=args.pick_timeout)
+    out = _result_dict(res)
+    if not args.json:
+        for st in res.stages:
+            mark = "ok " if st.ok else "ERR"
+            print(f"  [{mark}] {st.name:<9} {st.duration_s * 1000:7.0f} ms  {st.detail}")
+    if not res.success:
+        raise PickFailed(out)
+    return out
+
+
+class PickFailed(Exception):
+    """A pick that ran but did not succeed (exit code 1, with the planner's reason)."""
+
+    def __init__(self, result: dict) -> None:
+        super().__init__(result["error"]["message"] if result["error"] else "pick failed")
+        self.result = result
+
+
+def cmd_bench(args: argparse.Namespace) -> dict:
+    """Seeded picks of every object with every gripper (see grasp_operator.bench)."""
+    from grasp_operator.bench import bench_pick
+
+    return bench_pick(args)
+
+
 def build_parser() -> argparse.ArgumentParser:
     """The CLI's flags and subcommands."""
     p = argparse.ArgumentParser(prog="grasp", description="zgrasp operator CLI")
@@ -83,6 +151,25 @@ def build_parser() -> argparse.ArgumentParser:
     s = sub.add_parser("snapshot", help="save the current camera frame as a PNG")
     s.add_argument("out", help="output PNG path")
     s.set_defaults(fn=cmd_snapshot)
+    k = sub.add_parser("pick", help="pick up the named object")
+    k.add_argument("object", choices=["cylinder", "parallelepiped", "toroid"])
+    k.add_argument(
+        "--gripper",
+        choices=["two", "three"],
+        default=None,
+        help="tool to use; a different one than mounted rebuilds the scene from its seed",
+    )
+    k.add_argument("--no-place", action="store_true", help="keep holding the object afterwards")
+    k.add_argument("--no-refine", action="store_true", help="skip the second look from above")
+    k.add_argument("--pick-timeout", type=float, default=120.0, help="seconds for the whole pick")
+    k.set_defaults(fn=cmd_pick)
+    b = sub.add_parser("bench", help="benchmarks against the stack (starts one if none runs)")
+    b.add_argument("what", choices=["pick"])
+    b.add_argument("--episodes-per-case", type=int, default=5)
+    b.add_argument("--seed", type=int, default=1000, help="held-out scene seeds start here")
+    b.add_argument("--pick-timeout", type=float, default=120.0)
+    b.add_argument("--no-progress", action="store_true")
+    b.set_defaults(fn=cmd_bench)
     return p
 
 
@@ -91,14 +178,24 @@ def main(argv: list[str] | None = None) -> int:
     args = build_parser().parse_args(argv)
     if args.connect_timeout is None:
         args.connect_timeout = args.timeout
-    try:
-        session = zenoh.open(config_from_args(args))
-    except zenoh.ZError as err:
-        print(f"grasp: cannot reach the zenoh router: {err}", file=sys.stderr)
-        return EXIT_NO_BUS
     t0 = time.monotonic()
+    session = None
+    if args.cmd != "bench":  # bench manages its own session (and maybe a stack)
+        try:
+            session = zenoh.open(config_from_args(args))
+        except zenoh.ZError as err:
+            print(f"grasp: cannot reach the zenoh router: {err}", file=sys.stderr)
+            return EXIT_NO_BUS
     try:
-        result = args.fn(session, args)
+        result = args.fn(args) if session is None else args.fn(session, args)
+    except PickFailed as err:
+        if args.json:
+            print(json.dumps({"ok": False, **err.result}))
+        print(
+            f"grasp pick: {err} [{err.result['error']['code'] if err.result['error'] else 'failed'}]",
+            file=sys.stderr,
+        )
+        return EXIT_FAILED
     except BusError as err:
         if args.json:
             print(
@@ -107,13 +204,19 @@ def main(argv: list[str] | None = None) -> int:
         print(f"grasp {args.cmd}: {err.message} [{err.code}]", file=sys.stderr)
         return _exit_code(err)
     finally:
-        session.close()
+        if session is not None:
+            session.close()
     result["elapsed_s"] = round(time.monotonic() - t0, 3)
     if args.json:
         print(json.dumps({"ok": True, **result}))
-    else:
+    elif args.cmd != "pick":  # pick printed its stages already
         for k, v in result.items():
             print(f"{k}: {v}")
+    else:
+        print(
+            f"picked the {result['object']} with the {result['gripper']}-finger gripper "
+            f"in {result['cycle_s']:.2f} s"
+        )
     if args.cmd == "status" and not any(v["alive"] for v in result.values() if isinstance(v, dict)):
         print("grasp status: no zgrasp service is alive on this router", file=sys.stderr)
         return EXIT_FAILED

@@ -17,6 +17,7 @@ import time
 
 import numpy as np
 import zenoh
+
 from grasp_bus import keys
 from grasp_bus.config import make_config
 from grasp_bus.messages import Frame, decode

@@ -20,10 +20,10 @@ from pathlib import Path
 
 import cv2
 import numpy as np
-from grasp_bus.crops import binarize, image_angle_deg, square_crop
-from grasp_bus.kinematics import Scara
 from tqdm import tqdm
 
+from grasp_bus.crops import binarize, image_angle_deg, square_crop
+from grasp_bus.kinematics import Scara
 from grasp_sim.render import FrameRenderer, mask_box, object_masks
 from grasp_sim.world import OBJECT_CLASSES, World
 

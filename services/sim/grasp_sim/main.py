@@ -8,6 +8,7 @@ import signal
 import threading
 
 import zenoh
+
 from grasp_bus.config import add_zenoh_args, config_from_args
 from grasp_bus.logs import setup_logging
 

@@ -15,6 +15,7 @@ import sys
 import time
 
 import numpy as np
+
 from grasp_bus.grasping import (
     APPROACH_Z,
     HOLD_S,
@@ -25,7 +26,6 @@ from grasp_bus.grasping import (
     lift_for_height,
 )
 from grasp_bus.kinematics import Scara, min_jerk
-
 from grasp_sim.world import GRIPPERS, OBJECT_CLASSES, World
 
 log = logging.getLogger(__name__)

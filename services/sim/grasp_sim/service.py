@@ -19,6 +19,7 @@ from concurrent.futures import Future
 import cv2
 import numpy as np
 import zenoh
+
 from grasp_bus import keys
 from grasp_bus.errors import BusError, ErrorCode
 from grasp_bus.messages import (
@@ -43,7 +44,6 @@ from grasp_bus.messages import (
     encode,
 )
 from grasp_bus.server import Handler, Service
-
 from grasp_sim.render import FrameRenderer
 from grasp_sim.world import ARM_JOINTS, GRIPPERS, OBJECT_CLASSES, World
 

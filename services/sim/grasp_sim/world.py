@@ -22,6 +22,7 @@ from pathlib import Path
 
 import mujoco
 import numpy as np
+
 from grasp_bus.kinematics import Scara, wrap_angle
 
 log = logging.getLogger(__name__)

@@ -5,6 +5,7 @@ from __future__ import annotations
 import json
 
 import pytest
+
 from grasp_sim import selfcheck
 from grasp_sim.world import GRIPPERS, OBJECT_CLASSES, World
 

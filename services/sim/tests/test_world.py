@@ -9,6 +9,7 @@ from pathlib import Path
 import mujoco
 import numpy as np
 import pytest
+
 from grasp_bus.kinematics import Scara
 from grasp_sim.world import (
     ARM_JOINTS,

@@ -1,0 +1,137 @@
+"""``grasp bench pick``: seeded picks of every object with every gripper, success and timing.
+
+Success is judged from ground truth after the pick (the object's centre is >= 8 cm above its
+rest height and the gripper holds it), not from the planner's own report alone. When no
+planner is alive on the bus, a local stack is started (physics as fast as possible) and
+stopped afterwards.
+"""
+
+from __future__ import annotations
+
+import argparse
+import logging
+import os
+import tempfile
+
+import numpy as np
+import zenoh
+
+from grasp_bus import keys
+from grasp_bus.client import alive_instances, call_retry
+from grasp_bus.config import DEFAULT_ENDPOINT, make_config
+from grasp_bus.errors import BusError
+from grasp_bus.grasping import SUCCESS_RISE
+from grasp_bus.messages import (
+    GraspRequest,
+    GraspResult,
+    ResetRequest,
+    RobotDescription,
+    SceneReply,
+    TruthReply,
+)
+
+OBJECTS = ("cylinder", "parallelepiped", "toroid")
+GRIPPERS = ("two", "three")
+log = logging.getLogger("grasp-bench")
+
+
+def episode_seed(seed: int, case: int, k: int) -> int:
+    """Scene seed of episode k of case index ``case``."""
+    return seed + 1000 * case + k
+
+
+def _episodes(session: zenoh.Session, args: argparse.Namespace) -> dict:
+    from tqdm import tqdm
+
+    cases = [(o, g) for o in OBJECTS for g in GRIPPERS]
+    n = args.episodes_per_case
+    results: dict[str, list[bool]] = {f"{o}/{g}": [] for o, g in cases}
+    cycles, computes, failures = [], [], []
+    bar = tqdm(total=n * len(cases), desc="picks", unit="pick", disable=args.no_progress)
+    for c, (obj, grip) in enumerate(cases):
+        for k in range(n):
+            seed = episode_seed(args.seed, c, k)
+            call_retry(
+                session,
+                keys.SIM_RESET,
+                ResetRequest(seed=seed, gripper=grip),
+                SceneReply,
+                timeout=args.timeout,
+            )
+            desc = call_retry(session, keys.SIM_ROBOT, None, RobotDescription, timeout=args.timeout)
+            rest_z = float(desc.params["objects"][obj]["rest_z"])
+            res = call_retry(
+                session,
+                keys.PLANNER_GRASP,
+                GraspRequest(object=obj, place_back=False),
+                GraspResult,
+                timeout=args.pick_timeout,
+            )
+            truth = call_retry(session, keys.SIM_TRUTH, None, TruthReply, timeout=args.timeout)
+            z = next(o.position[2] for o in truth.objects if o.name == obj)
+            ok = bool(res.success and z - rest_z >= SUCCESS_RISE and res.held == obj)
+            results[f"{obj}/{grip}"].append(ok)
+            cycles.append(res.cycle_s)
+            computes.append(res.compute_ms)
+            if not ok:
+                why = res.error.message if res.error else f"object rose {z - rest_z:.3f} m"
+                failures.append({"case": f"{obj}/{grip}", "seed": seed, "reason": why})
+                log.warning("seed %d %s/%s failed: %s", seed, obj, grip, why)
+            bar.update(1)
+    bar.close()
+    total = sum(len(v) for v in results.values())
+    return {
+        "episodes": total,
+        "success_rate": sum(sum(v) for v in results.values()) / max(total, 1),
+        "by_case": {k: sum(v) / len(v) for k, v in results.items() if v},
+        "cycle_s_p50": round(float(np.percentile(cycles, 50)), 3),
+        "cycle_s_p95": round(float(np.percentile(cycles, 95)), 3),
+        "compute_ms_p50": round(float(np.percentile(computes, 50)), 1),
+        "compute_ms_p95": round(float(np.percentile(computes, 95)), 1),
+        "failures": failures,
+    }
+
+
+def bench_pick(args: argparse.Namespace) -> dict:
+    """Run the benchmark against a live stack, or a local one it starts and stops."""
+    from grasp_bus.stack import Stack, installed_services
+    from grasp_bus.testing import free_port
+
+    endpoint = (
+        (args.connect or [None])[0] or os.environ.get("GRASP_ZENOH_CONNECT") or DEFAULT_ENDPOINT
+    )
+    stack = None
+    session = None
+    try:
+        try:
+            session = zenoh.open(make_config(connect=[endpoint], connect_timeout=2.0))
+            if not alive_instances(session, "planner", timeout=2.0):
+                session.close()
+                session = None
+        except zenoh.ZError:
+            session = None
+        if session is None:
+            endpoint = f"tcp/127.0.0.1:{free_port()}"
+            log_dir = tempfile.mkdtemp(prefix="grasp-bench-")
+            log.info(
+                "no planner alive: starting a local stack on %s (logs in %s)", endpoint, log_dir
+            )
+            stack = Stack(
+                endpoint,
+                installed_services(),
+                {"sim": ["--pace", "fast", "--rate", "5"]},
+                start_router=True,
+                log_dir=log_dir,
+            )
+            stack.start(timeout=120)
+            session = zenoh.open(make_config(connect=[endpoint], connect_timeout=10))
+        out = _episodes(session, args)
+        out["stack"] = "started" if stack else f"existing ({endpoint})"
+        return out
+    except BusError:
+        raise
+    finally:
+        if session is not None:
+            session.close()
+        if stack is not None:
+            stack.stop()

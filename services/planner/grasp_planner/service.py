@@ -1,0 +1,39 @@
+"""grasp-planner on the bus: grasp/planner/v1/grasp runs one whole pick and replies a GraspResult.
+
+One arm does one pick at a time: a request while a pick runs gets a ``busy`` error reply at
+once (no queue, so an operator never waits behind work they cannot see). A pick that fails
+is still a normal reply (success false, the stage that failed, the error); only a request the
+planner cannot take (bad payload, busy) is an error reply.
+"""
+
+from __future__ import annotations
+
+import zenoh
+
+from grasp_bus.messages import GraspRequest, GraspResult
+from grasp_bus.server import Handler, Service
+from grasp_planner.pick import Picker, Timeouts
+
+
+class PlannerService:
+    """The planner's queryable around a Picker."""
+
+    def __init__(
+        self, session: zenoh.Session, timeouts: Timeouts | None = None, speed: float = 1.0
+    ) -> None:
+        self.picker = Picker(session, timeouts, speed)
+        self.service = Service(
+            session,
+            "planner",
+            {
+                "grasp": Handler(GraspRequest, self.on_grasp, max_payload=64 * 1024),
+            },
+        )
+
+    def on_grasp(self, req: GraspRequest) -> GraspResult:
+        """Run the pick."""
+        return self.picker.pick(req)
+
+    def close(self) -> None:
+        """Stop serving."""
+        self.service.close()

@@ -1,0 +1,88 @@
+"""Time-optimal, jerk-limited joint trajectories with Ruckig, sampled at the control rate.
+
+``plan()`` is a pure function (no bus): start and goal at rest, the robot's limits, a sample
+period. Every Ruckig result other than Working/Finished is an error the caller sees.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+from ruckig import InputParameter, Result, Ruckig, Trajectory
+
+from grasp_bus.kinematics import Scara
+
+
+@dataclass(frozen=True)
+class Limits:
+    """Per-joint velocity, acceleration and jerk limits."""
+
+    velocity: np.ndarray
+    acceleration: np.ndarray
+    jerk: np.ndarray
+
+    @classmethod
+    def from_scara(cls, kin: Scara, scale: float = 1.0) -> Limits:
+        """The arm's limits from its description, optionally scaled down (0 < scale <= 1)."""
+        return cls(kin.max_velocity * scale, kin.max_acceleration * scale, kin.max_jerk * scale)
+
+
+@dataclass(frozen=True)
+class Plan:
+    """A sampled trajectory: ``points[i]`` is the setpoint at ``i * dt``."""
+
+    points: np.ndarray
+    dt: float
+    duration: float
+
+
+class PlanningError(ValueError):
+    """Ruckig refused the input or could not compute a trajectory."""
+
+
+_OTG: dict[int, tuple[Ruckig, InputParameter, Trajectory]] = {}
+
+
+def _otg(dofs: int) -> tuple[Ruckig, InputParameter, Trajectory]:
+    if dofs not in _OTG:
+        _OTG[dofs] = (Ruckig(dofs), InputParameter(dofs), Trajectory(dofs))
+    return _OTG[dofs]
+
+
+def plan(start: np.ndarray, goal: np.ndarray, limits: Limits, dt: float) -> Plan:
+    """Rest-to-rest time-optimal trajectory from start to goal, sampled every dt (both ends in)."""
+    start = np.asarray(start, dtype=float)
+    goal = np.asarray(goal, dtype=float)
+    if start.shape != goal.shape or start.ndim != 1:
+        raise PlanningError(f"start {start.shape} and goal {goal.shape} must be equal 1-D shapes")
+    if not (np.isfinite(start).all() and np.isfinite(goal).all()):
+        raise PlanningError("start or goal contains NaN or infinity")
+    otg, inp, traj = _otg(len(start))
+    inp.current_position = start.tolist()
+    inp.current_velocity = [0.0] * len(start)
+    inp.current_acceleration = [0.0] * len(start)
+    inp.target_position = goal.tolist()
+    inp.target_velocity = [0.0] * len(start)
+    inp.target_acceleration = [0.0] * len(start)
+    inp.max_velocity = limits.velocity.tolist()
+    inp.max_acceleration = limits.acceleration.tolist()
+    inp.max_jerk = limits.jerk.tolist()
+    result = otg.calculate(inp, traj)
+    if result not in (Result.Working, Result.Finished):
+        raise PlanningError(f"Ruckig failed: {result.name} for {start.round(4)} -> {goal.round(4)}")
+    duration = float(traj.duration)
+    n = int(np.ceil(duration / dt - 1e-9))
+    points = np.empty((n + 1, len(start)))
+    for i in range(n):
+        points[i] = traj.at_time(i * dt)[0]
+    points[n] = goal
+    return Plan(points=points, dt=dt, duration=duration)
+
+
+def hold(q: np.ndarray, seconds: float, dt: float) -> Plan:
+    """Stay at q for ``seconds`` (a trajectory of identical points)."""
+    n = max(1, int(round(seconds / dt)))
+    return Plan(
+        points=np.repeat(np.asarray(q, dtype=float)[None], n + 1, axis=0), dt=dt, duration=n * dt
+    )
