@@ -68,7 +68,7 @@ def test_stack_then_runs_cli_and_leaves_no_process(tmp_path):
     status = json.loads((tmp_path / "status.json").read_text())
     assert status["ok"] and status["sim"]["alive"]
     img = cv2.imread(str(out))
-    assert img is not None and img.shape == (224, 224, 3) and img.std() > 5
+    assert img is not None and img.shape == (672, 672, 3) and img.std() > 5  # 3x, annotated
     pids = [int(p) for p in re.findall(r"started \w+ \(pid (\d+)\)", r.stderr)]
     assert len(pids) == 2
     assert not any(_pid_alive(p) for p in pids)

@@ -16,12 +16,18 @@ import zenoh
 from grasp_bus import keys
 from grasp_bus.client import alive_instances, call_retry
 from grasp_bus.config import add_zenoh_args, config_from_args
+from grasp_bus.crops import square_crop
 from grasp_bus.errors import BusError, ErrorCode
 from grasp_bus.messages import (
+    AngleReply,
+    AngleRequest,
     CaptureRequest,
+    DetectReply,
+    DetectRequest,
     Frame,
     GraspRequest,
     GraspResult,
+    Image,
     ResetRequest,
     SceneReply,
 )
@@ -57,21 +63,53 @@ def cmd_reset(session: zenoh.Session, args: argparse.Namespace) -> dict:
 
 
 def cmd_snapshot(session: zenoh.Session, args: argparse.Namespace) -> dict:
-    """Save the current camera frame as a PNG."""
+    """Save the current camera frame as a PNG, with detections and the angle drawn on it."""
     import cv2
+
+    from grasp_operator.draw import annotate
 
     frame = call_retry(session, keys.SIM_CAPTURE, CaptureRequest(), Frame, timeout=args.timeout)
     rgb = frame.image.to_array()
-    if not cv2.imwrite(args.out, cv2.cvtColor(rgb, cv2.COLOR_RGB2BGR)):
+    dets, angle, notes = [], None, []
+    try:
+        rep = call_retry(
+            session,
+            keys.DETECTOR_DETECT,
+            DetectRequest(image=frame.image),
+            DetectReply,
+            timeout=args.timeout,
+            startup=1.0,
+        )
+        dets = [d for d in rep.detections if d.score >= 0.5]
+        notes.append(rep.model)
+        boxes = [d for d in dets if d.label == "parallelepiped"]
+        if boxes:
+            crop = square_crop(rgb, max(boxes, key=lambda d: d.score).box)
+            a = call_retry(
+                session,
+                keys.ANGLE_ESTIMATE,
+                AngleRequest(image=Image.from_array(crop)),
+                AngleReply,
+                timeout=args.timeout,
+                startup=1.0,
+            )
+            angle = a.angle_deg
+            notes.append(a.model)
+    except BusError as err:  # the frame alone is still worth saving
+        notes.append(f"no detections: {err.message}")
+    img = annotate(rgb, dets, angle) if not args.raw else rgb
+    if not cv2.imwrite(args.out, cv2.cvtColor(img, cv2.COLOR_RGB2BGR)):
         raise BusError(ErrorCode.FAILED, f"could not write {args.out}")
     return {
         "out": args.out,
         "seq": frame.seq,
-        "sim_time": frame.sim_time,
-        "width": frame.image.width,
-        "height": frame.image.height,
-        "camera_position": frame.camera.position,
         "scene_seed": frame.scene_seed,
+        "detections": [
+            {"label": d.label, "score": round(d.score, 3), "box": [round(v, 1) for v in d.box]}
+            for d in dets
+        ],
+        "parallelepiped_angle_deg": None if angle is None else round(angle, 2),
+        "notes": notes,
     }
 
 
@@ -128,6 +166,20 @@ class PickFailed(Exception):
         self.result = result
 
 
+def cmd_acquire(session: zenoh.Session, args: argparse.Namespace) -> dict:
+    """The paper's Acquisition (see grasp_operator.acquire)."""
+    from grasp_operator.acquire import acquire
+
+    return acquire(session, args)
+
+
+def cmd_retrain(session: zenoh.Session, args: argparse.Namespace) -> dict:
+    """Retrain the angle network on acquired crops and hot-reload it."""
+    from grasp_operator.acquire import retrain
+
+    return retrain(session, args)
+
+
 def cmd_bench(args: argparse.Namespace) -> dict:
     """Seeded picks of every object with every gripper (see grasp_operator.bench)."""
     from grasp_operator.bench import bench_pick
@@ -150,6 +202,7 @@ def build_parser() -> argparse.ArgumentParser:
     r.set_defaults(fn=cmd_reset)
     s = sub.add_parser("snapshot", help="save the current camera frame as a PNG")
     s.add_argument("out", help="output PNG path")
+    s.add_argument("--raw", action="store_true", help="the frame only, nothing drawn")
     s.set_defaults(fn=cmd_snapshot)
     k = sub.add_parser("pick", help="pick up the named object")
     k.add_argument("object", choices=["cylinder", "parallelepiped", "toroid"])
@@ -163,6 +216,24 @@ def build_parser() -> argparse.ArgumentParser:
     k.add_argument("--no-refine", action="store_true", help="skip the second look from above")
     k.add_argument("--pick-timeout", type=float, default=120.0, help="seconds for the whole pick")
     k.set_defaults(fn=cmd_pick)
+    a = sub.add_parser(
+        "acquire", help="new angle dataset from the detector's crops in the live sim"
+    )
+    a.add_argument("--n", type=int, required=True, help="crops to collect")
+    a.add_argument("--test", type=int, default=0, help="how many of them are held out (the last)")
+    a.add_argument("--seed", type=int, default=50_000, help="first scene seed")
+    a.add_argument("--out", default="out/acquired", help="dataset folder (default %(default)s)")
+    a.add_argument("--no-progress", action="store_true")
+    a.set_defaults(fn=cmd_acquire)
+    t = sub.add_parser(
+        "retrain-angle", help="train the angle network on acquired data, hot-reload it"
+    )
+    t.add_argument("--data", action="append", required=True, help="dataset folder (repeatable)")
+    t.add_argument("--input", choices=["rgb", "binary"], default="rgb")
+    t.add_argument("--epochs", type=int, default=30)
+    t.add_argument("--max-minutes", type=float, default=None)
+    t.add_argument("--out", default="out/angle-retrained", help="training run folder")
+    t.set_defaults(fn=cmd_retrain)
     b = sub.add_parser("bench", help="benchmarks against the stack (starts one if none runs)")
     b.add_argument("what", choices=["pick"])
     b.add_argument("--episodes-per-case", type=int, default=5)

@@ -1,0 +1,163 @@
+"""The paper's Acquisition: an angle dataset from the detector's crops in the live sim.
+
+``retrain`` then trains the angle network on it and hot-reloads the angle service.
+
+Each sample is a fresh seeded scene seen from the observation pose: the detector's box of the
+parallelepiped is cropped by grasp_bus.crops (exactly as the planner crops it for the angle
+service) and labelled with the true angle from the sim (grasp/sim/v1/truth). The folder has
+the layout of ``python -m grasp_sim.dataset angle`` (rgb/, binary/, labels.json), so the same
+training command reads either.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import math
+import os
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import cv2
+import numpy as np
+import zenoh
+
+from grasp_bus import keys
+from grasp_bus.client import call_retry
+from grasp_bus.crops import binarize, image_angle_deg, square_crop
+from grasp_bus.errors import BusError, ErrorCode
+from grasp_bus.messages import (
+    CaptureRequest,
+    DetectReply,
+    DetectRequest,
+    Frame,
+    ReloadReply,
+    ReloadRequest,
+    ResetRequest,
+    SceneReply,
+    TruthReply,
+)
+
+
+def acquire(session: zenoh.Session, args: argparse.Namespace) -> dict:
+    """Collect ``args.n`` detector crops of the parallelepiped with true angles."""
+    from tqdm import tqdm
+
+    out = Path(args.out)
+    for sub in ("rgb", "binary"):
+        (out / sub).mkdir(parents=True, exist_ok=True)
+    rows, missed, scenes = [], 0, 0
+    model = ""
+    t0 = time.monotonic()
+    bar = tqdm(total=args.n, desc="acquire", unit="crop", disable=args.no_progress)
+    while len(rows) < args.n:
+        if scenes >= 3 * args.n + 20:
+            raise BusError(
+                ErrorCode.FAILED,
+                f"only {len(rows)} crops after {scenes} scenes: "
+                "the detector does not find the parallelepiped",
+            )
+        seed = args.seed + scenes
+        scenes += 1
+        call_retry(
+            session, keys.SIM_RESET, ResetRequest(seed=seed), SceneReply, timeout=args.timeout
+        )
+        frame = call_retry(session, keys.SIM_CAPTURE, CaptureRequest(), Frame, timeout=args.timeout)
+        det = call_retry(
+            session,
+            keys.DETECTOR_DETECT,
+            DetectRequest(image=frame.image, seq=frame.seq),
+            DetectReply,
+            timeout=args.timeout,
+        )
+        model = det.model
+        boxes = [d for d in det.detections if d.label == "parallelepiped" and d.score >= 0.5]
+        if not boxes:
+            missed += 1
+            continue
+        box = max(boxes, key=lambda d: d.score).box
+        truth = call_retry(session, keys.SIM_TRUTH, None, TruthReply, timeout=args.timeout)
+        obj = next(o for o in truth.objects if o.name == "parallelepiped")
+        rot = np.asarray(frame.camera.rotation).reshape(3, 3)
+        angle = image_angle_deg(np.array([math.cos(obj.yaw), math.sin(obj.yaw), 0.0]), rot)
+        crop = square_crop(frame.image.to_array(), box)
+        i = len(rows)
+        name = f"{i:05d}.png"
+        cv2.imwrite(str(out / "rgb" / name), cv2.cvtColor(crop, cv2.COLOR_RGB2BGR))
+        cv2.imwrite(str(out / "binary" / name), binarize(crop))
+        rows.append(
+            {
+                "file": name,
+                "angle_deg": round(angle, 4),
+                "scene_seed": seed,
+                "split": "test" if i >= args.n - args.test else "train",
+                "box": [round(v, 1) for v in box],
+            }
+        )
+        bar.update(1)
+    bar.close()
+    labels = {
+        "seed": args.seed,
+        "size": 50,
+        "source": "acquisition",
+        "detector": model,
+        "crops": rows,
+    }
+    (out / "labels.json").write_text(json.dumps(labels))
+    return {
+        "out": str(out),
+        "crops": len(rows),
+        "test": args.test,
+        "scenes": scenes,
+        "missed": missed,
+        "detector": model,
+        "seconds": round(time.monotonic() - t0, 1),
+    }
+
+
+def retrain(session: zenoh.Session, args: argparse.Namespace) -> dict:
+    """Train the angle network on acquired data and hot-reload the angle service with it."""
+    run = Path(args.out).resolve()
+    weights = run / f"retrained_{args.input}.pt"
+    cmd = [
+        sys.executable,
+        "-m",
+        "grasp_angle.train",
+        "--input",
+        args.input,
+        "--epochs",
+        str(args.epochs),
+        "--out",
+        str(run),
+        "--export",
+        str(weights),
+    ]
+    for d in args.data:
+        cmd += ["--data", str(d)]
+    if args.max_minutes:
+        cmd += ["--max-minutes", str(args.max_minutes)]
+    t0 = time.monotonic()
+    proc = subprocess.run(cmd, stdout=subprocess.PIPE, text=True, env=os.environ.copy())
+    if proc.returncode != 0:
+        raise BusError(
+            ErrorCode.FAILED, f"training failed (exit {proc.returncode}): {' '.join(cmd)}"
+        )
+    lines = [ln for ln in proc.stdout.strip().splitlines() if ln.startswith("{")]
+    metrics = json.loads(lines[-1]) if lines else {}
+    rep = call_retry(
+        session,
+        keys.ANGLE_RELOAD,
+        ReloadRequest(path=str(weights), input=args.input),
+        ReloadReply,
+        timeout=args.timeout,
+    )
+    return {
+        "weights": str(weights),
+        "train_seconds": round(time.monotonic() - t0, 1),
+        "metrics": metrics,
+        "model": rep.model,
+        "previous": rep.previous,
+        "input": rep.input,
+    }
