@@ -316,6 +316,7 @@ class DetectReply(Message, kw_only=True, forbid_unknown_fields=True):
     model: str
     seq: int = 0
     inference_ms: float = 0.0
+    stamp: float = 0.0  # the image's stamp (a streamed frame's render time), for latency
 
 
 class AngleRequest(Message, kw_only=True, forbid_unknown_fields=True):

@@ -1,0 +1,16 @@
+# grasp-angle: the angle CNN on CPU (torch CPU wheels; no GPU, no MuJoCo in this image).
+# Build from the repository root: docker build -f services/angle/Dockerfile .
+FROM python:3.11-slim
+RUN apt-get update && apt-get install -y --no-install-recommends libglib2.0-0 \
+ && rm -rf /var/lib/apt/lists/*
+ENV PYTHONUNBUFFERED=1 GRASP_ZENOH_CONNECT=tcp/zenoh:7447
+WORKDIR /app
+COPY requirements.txt ./
+RUN grep -E '^torch==' requirements.txt > req-torch.txt \
+ && pip install --no-cache-dir --index-url https://download.pytorch.org/whl/cpu -r req-torch.txt \
+ && grep -E '^(eclipse-zenoh|numpy|opencv-python-headless|msgspec|tqdm|matplotlib)==' requirements.txt > req-angle.txt \
+ && pip install --no-cache-dir -r req-angle.txt
+COPY services/bus /app/services/bus
+COPY services/angle /app/services/angle
+RUN pip install --no-cache-dir --no-deps /app/services/bus /app/services/angle
+ENTRYPOINT ["grasp-angle"]
