@@ -29,6 +29,36 @@ services:
       MUJOCO_GL: egl
     command: ["--rate", "15", "--pace", "realtime"]
 
+  grasp-detector:
+    <<: *service
+    build: {context: ., dockerfile: services/detector/Dockerfile}
+    image: zgrasp/grasp-detector:0.1.0
+    # Faster R-CNN with the shipped weights, detect queries + stream mode on sim frames
+    command: ["--model", "faster-rcnn", "--stream", "--threads", "1"]
+
+  grasp-detector-classic:
+    # the classic OpenCV detector, same contract: start it in place of grasp-detector
+    #   docker compose stop grasp-detector && docker compose --profile classic up -d grasp-detector-classic
+    <<: *service
+    build: {context: ., dockerfile: services/detector/Dockerfile}
+    image: zgrasp/grasp-detector:0.1.0
+    profiles: ["classic"]
+    command: ["--model", "classic", "--stream"]
+
+  grasp-angle:
+    <<: *service
+    build: {context: ., dockerfile: services/angle/Dockerfile}
+    image: zgrasp/grasp-angle:0.1.0
+    # shipped weights by default; mount a folder and pass --weights-rgb/--weights-binary (or
+    # query grasp/angle/v1/reload) to serve others
+    command: []
+
+  grasp-planner:
+    <<: *service
+    build: {context: ., dockerfile: services/planner/Dockerfile}
+    image: zgrasp/grasp-planner:0.1.0
+    command: []
+
   grasp-operator:
     build: {context: ., dockerfile: services/operator/Dockerfile}
     image: zgrasp/grasp-operator:0.1.0

@@ -50,6 +50,10 @@ _MOTION_LIMITS = {
 _OBJ_FRICTION = (0.8, 0.005, 0.0001)
 
 
+OBSERVATION_Z = 0.39  # TCP height of the look: sees the whole workspace, and lies inside the
+# camera heights the detection dataset is rendered from (grasp_sim.dataset: 0.22-0.40 m)
+
+
 @dataclass
 class ObjectState:
     """Ground-truth state of one scene object.
@@ -469,8 +473,7 @@ class World:
         centre = np.array([(xmin + xmax) / 2, (ymin + ymax) / 2])
         off = np.array(desc["camera_offset_tool"][:2])  # tool yaw 0: tool frame = world
         x, y = centre - off
-        z = self._scara.z_range()[1] - 0.005
-        return self._scara.ik(float(x), float(y), z, 0.0, elbow="right")
+        return self._scara.ik(float(x), float(y), OBSERVATION_Z, 0.0, elbow="right")
 
     # ------------------------------------------------------------------ scene
     def reset(
