@@ -328,11 +328,9 @@ class Picker:
                 q_ref=q_above,
             )
         except ValueError as err:
-            lo, hi = kin.reach
             raise BusError(
                 ErrorCode.OUT_OF_LIMITS,
-                f"the {name} at ({xy[0]:.3f}, {xy[1]:.3f}) m is out of reach "
-                f"(TCP reach {lo:.2f}-{hi:.2f} m from the base): {err}",
+                f"the {name} at ({xy[0]:.3f}, {xy[1]:.3f}) m is out of reach: {err}",
             ) from None
         return q_above
 
