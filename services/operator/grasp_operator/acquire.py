@@ -146,6 +146,13 @@ def retrain(session: zenoh.Session, args: argparse.Namespace) -> dict:
         )
     lines = [ln for ln in proc.stdout.strip().splitlines() if ln.startswith("{")]
     metrics = json.loads(lines[-1]) if lines else {}
+    mae = metrics.get("val", {}).get("mae_deg")
+    if mae is None or mae > args.accept_mae:
+        raise BusError(
+            ErrorCode.FAILED,
+            f"not reloaded: the retrained model's validation MAE is "
+            f"{mae} deg, above --accept-mae {args.accept_mae} (weights kept at {weights})",
+        )
     rep = call_retry(
         session,
         keys.ANGLE_RELOAD,

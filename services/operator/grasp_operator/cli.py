@@ -233,6 +233,13 @@ def build_parser() -> argparse.ArgumentParser:
     t.add_argument("--epochs", type=int, default=30)
     t.add_argument("--max-minutes", type=float, default=None)
     t.add_argument("--out", default="out/angle-retrained", help="training run folder")
+    t.add_argument(
+        "--accept-mae",
+        type=float,
+        default=1.5,
+        help="hot-reload only if the validation MAE (test split of --data) is at most "
+        "this many degrees (default %(default)s)",
+    )
     t.set_defaults(fn=cmd_retrain)
     b = sub.add_parser("bench", help="benchmarks against the stack (starts one if none runs)")
     b.add_argument("what", choices=["pick"])
