@@ -1,0 +1,17 @@
+# grasp-detector: Faster R-CNN on CPU (torch CPU wheels) or the classic OpenCV detector
+# (--model classic; it needs no torch, but one image serves both). No MuJoCo in this image.
+# Build from the repository root: docker build -f services/detector/Dockerfile .
+FROM python:3.11-slim
+RUN apt-get update && apt-get install -y --no-install-recommends libglib2.0-0 \
+ && rm -rf /var/lib/apt/lists/*
+ENV PYTHONUNBUFFERED=1 GRASP_ZENOH_CONNECT=tcp/zenoh:7447
+WORKDIR /app
+COPY requirements.txt ./
+RUN grep -E '^(torch|torchvision)==' requirements.txt > req-torch.txt \
+ && pip install --no-cache-dir --index-url https://download.pytorch.org/whl/cpu -r req-torch.txt \
+ && grep -E '^(eclipse-zenoh|numpy|opencv-python-headless|msgspec|tqdm|matplotlib|pycocotools)==' requirements.txt > req-detector.txt \
+ && pip install --no-cache-dir -r req-detector.txt
+COPY services/bus /app/services/bus
+COPY services/detector /app/services/detector
+RUN pip install --no-cache-dir --no-deps /app/services/bus /app/services/detector
+ENTRYPOINT ["grasp-detector"]

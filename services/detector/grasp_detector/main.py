@@ -1,0 +1,113 @@
+"""grasp-detector entry point: load the detector, open a session, serve until SIGINT/SIGTERM."""
+
+from __future__ import annotations
+
+import argparse
+import logging
+import signal
+import threading
+
+import zenoh
+
+from grasp_bus.config import add_zenoh_args, config_from_args
+from grasp_bus.logs import setup_logging
+from grasp_detector.detect import DEFAULT_SCORE_THRESHOLD, MODELS
+
+log = logging.getLogger("grasp-detector")
+
+
+def build_parser() -> argparse.ArgumentParser:
+    """The service's flags (zenoh flags included)."""
+    p = argparse.ArgumentParser(
+        prog="grasp-detector",
+        description="zgrasp detector service: cylinder, parallelepiped, toroid in a frame",
+    )
+    p.add_argument(
+        "--model",
+        choices=MODELS,
+        default="faster-rcnn",
+        help="faster-rcnn (the paper's) or classic (OpenCV segmentation + shape features)",
+    )
+    p.add_argument(
+        "--weights", default=None, help="Faster R-CNN checkpoint (default: the shipped one)"
+    )
+    p.add_argument(
+        "--stream",
+        action=argparse.BooleanOptionalAction,
+        default=True,
+        help="detect on grasp/sim/v1/frame and publish on grasp/detector/v1/detections",
+    )
+    p.add_argument(
+        "--score-threshold",
+        type=float,
+        default=DEFAULT_SCORE_THRESHOLD,
+        help="detections below this score are not reported",
+    )
+    p.add_argument(
+        "--threads",
+        type=int,
+        default=1,
+        help="torch threads (1: the sim renderer and the angle service share the cores)",
+    )
+    p.add_argument("--workers", type=int, default=2, help="queries answered in parallel")
+    p.add_argument(
+        "--max-frame-age",
+        type=float,
+        default=1.0,
+        metavar="S",
+        help="stream mode: drop frames older than S seconds (0 = never)",
+    )
+    add_zenoh_args(p)
+    return p
+
+
+def main(argv: list[str] | None = None) -> int:
+    """Run grasp-detector."""
+    args = build_parser().parse_args(argv)
+    setup_logging()
+    if args.model == "faster-rcnn":
+        import torch
+
+        torch.set_num_threads(args.threads)
+    import numpy as np
+
+    from grasp_detector.detect import make_detector
+    from grasp_detector.service import IMAGE_SIZE, DetectorService
+
+    errors: tuple[type[Exception], ...] = (ValueError,)
+    if args.model == "faster-rcnn":
+        from grasp_detector.model import CheckpointError
+
+        errors = (CheckpointError, ValueError)
+    try:
+        detector = make_detector(args.model, args.weights, args.score_threshold)
+    except errors as err:
+        log.error("cannot start: %s", err)
+        return 1
+    detector.detect(np.zeros((IMAGE_SIZE, IMAGE_SIZE, 3), np.uint8))  # warm-up: first call is slow
+    log.info("model %s (score >= %.2f)", detector.model_id, args.score_threshold)
+    stop = threading.Event()
+    signal.signal(signal.SIGTERM, lambda *_: stop.set())
+    signal.signal(signal.SIGINT, lambda *_: stop.set())
+    with zenoh.open(config_from_args(args)) as session:
+        svc = DetectorService(
+            session,
+            detector,
+            stream=args.stream,
+            workers=args.workers,
+            max_frame_age=args.max_frame_age,
+        )
+        log.info(
+            "grasp-detector up (%s, stream %s, %d thread(s))",
+            args.model,
+            "on" if args.stream else "off",
+            args.threads,
+        )
+        stop.wait()
+        svc.close()
+    log.info("grasp-detector stopped")
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())

@@ -1,0 +1,162 @@
+"""grasp-detector on the bus: answers detect queries and, in stream mode, detects on frames.
+
+Query ``grasp/detector/v1/detect``: DetectRequest (an rgb8 224x224 or JPEG image) ->
+DetectReply (class, score, box in pixels, model id, inference time). A wrong size, shape
+or encoding, bytes that do not decode, or an oversized payload get an error reply that
+says which; the service keeps serving.
+
+Stream mode: subscribes to ``grasp/sim/v1/frame`` and publishes a DetectReply per processed
+frame on ``grasp/detector/v1/detections`` (congestion control DROP). Only the latest frame
+is kept (a one-slot ring, like zenoh.handlers.RingChannel(1)): a frame that arrives while
+the model is busy replaces the waiting one, and a frame older than ``max_frame_age`` is
+dropped, so detections never lag behind a queue.
+"""
+
+from __future__ import annotations
+
+import logging
+import threading
+import time
+
+import numpy as np
+import zenoh
+
+from grasp_bus import keys
+from grasp_bus.errors import BusError, ErrorCode
+from grasp_bus.messages import DetectReply, DetectRequest, Frame, Image, decode, encode
+from grasp_bus.server import Handler, Service
+from grasp_detector.detect import Detector
+
+log = logging.getLogger("grasp-detector")
+
+IMAGE_SIZE = 224
+# an rgb8 224x224 frame is 150 KB; a JPEG is smaller: 1 MiB leaves room and stops abuse early
+MAX_PAYLOAD = 1024 * 1024
+
+
+def image_array(image: Image, size: int = IMAGE_SIZE) -> np.ndarray:
+    """Decode a request image to uint8 RGB (size, size, 3); BusError(BAD_REQUEST) if it can't."""
+    if image.encoding not in ("rgb8", "jpeg"):
+        raise BusError(
+            ErrorCode.BAD_REQUEST,
+            f"the detector takes rgb8 or jpeg images, got {image.encoding!r}",
+        )
+    if image.encoding == "rgb8" and (image.width, image.height) != (size, size):
+        raise BusError(
+            ErrorCode.BAD_REQUEST,
+            f"the detector takes {size}x{size} rgb8 images, got {image.width}x{image.height}",
+        )
+    arr = image.to_array()  # checks the byte count; decodes JPEG (BAD_REQUEST if it can't)
+    if arr.ndim != 3 or arr.shape != (size, size, 3):
+        h, w = arr.shape[:2]
+        raise BusError(
+            ErrorCode.BAD_REQUEST,
+            f"the detector takes {size}x{size} images, the {image.encoding} decodes to {w}x{h}",
+        )
+    return arr
+
+
+class DetectorService:
+    """The detect query and the optional frame stream around one Detector."""
+
+    def __init__(
+        self,
+        session: zenoh.Session,
+        detector: Detector,
+        stream: bool = True,
+        workers: int = 2,
+        max_frame_age: float = 1.0,
+        instance: str | None = None,
+    ) -> None:
+        self.session = session
+        self.detector = detector
+        self.max_frame_age = max_frame_age
+        self.stats = {"queries": 0, "frames_in": 0, "frames_done": 0, "frames_stale": 0}
+        self._lock = threading.Lock()
+        self._closing = threading.Event()
+        self._latest: zenoh.Sample | None = None
+        self._wake = threading.Event()
+        self._sub = None
+        self._pub = None
+        self._worker = None
+        if stream:
+            self._pub = session.declare_publisher(
+                keys.DETECTOR_DETECTIONS, congestion_control=zenoh.CongestionControl.DROP
+            )
+            self._worker = threading.Thread(
+                target=self._stream_loop, name="detector-stream", daemon=True
+            )
+            self._worker.start()
+            self._sub = session.declare_subscriber(keys.SIM_FRAME, self._on_frame)
+        self.service = Service(
+            session,
+            "detector",
+            {"detect": Handler(DetectRequest, self.on_detect, max_payload=MAX_PAYLOAD)},
+            workers=workers,
+            instance=instance,
+        )
+
+    def run(self, rgb: np.ndarray, seq: int = 0, stamp: float = 0.0) -> DetectReply:
+        """Detect in one image and wrap the result as a reply."""
+        t = time.perf_counter()
+        dets = self.detector.detect(rgb)
+        ms = (time.perf_counter() - t) * 1000
+        return DetectReply(
+            detections=dets,
+            model=self.detector.model_id,
+            seq=seq,
+            inference_ms=round(ms, 3),
+            stamp=stamp,
+        )
+
+    def on_detect(self, req: DetectRequest) -> DetectReply:
+        """The detect query."""
+        rgb = image_array(req.image)
+        with self._lock:
+            self.stats["queries"] += 1
+        return self.run(rgb, seq=req.seq, stamp=req.image.stamp)
+
+    # --- stream mode -------------------------------------------------------------------
+
+    def _on_frame(self, sample: zenoh.Sample) -> None:
+        with self._lock:
+            self._latest = sample  # replaces a frame still waiting: latest only
+            self.stats["frames_in"] += 1
+        self._wake.set()
+
+    def _stream_loop(self) -> None:
+        while not self._closing.is_set():
+            if not self._wake.wait(timeout=0.5):
+                continue
+            with self._lock:
+                sample, self._latest = self._latest, None
+                self._wake.clear()
+            if sample is None:
+                continue
+            try:
+                frame = decode(sample.payload.to_bytes(), Frame)
+                if self.max_frame_age > 0 and time.time() - frame.stamp > self.max_frame_age:
+                    with self._lock:
+                        self.stats["frames_stale"] += 1
+                    continue
+                reply = self.run(image_array(frame.image), seq=frame.seq, stamp=frame.stamp)
+                self._pub.put(encode(reply))
+                with self._lock:
+                    self.stats["frames_done"] += 1
+            except BusError as err:
+                log.warning("frame skipped: %s", err.message)
+            except Exception:  # a bad frame must not stop the stream
+                log.exception("detection on a streamed frame failed")
+
+    def close(self) -> None:
+        """Stop answering and streaming."""
+        self._closing.set()
+        if self._sub is not None:
+            self._sub.undeclare()
+        self.service.close()
+        if self._worker is not None:
+            self._wake.set()
+            self._worker.join(timeout=5)
+        if self._pub is not None:
+            self._pub.undeclare()
+        log.info("stats: %s", self.stats)

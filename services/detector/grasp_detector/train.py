@@ -1,0 +1,302 @@
+r"""Train the Faster R-CNN detector from scratch on grasp_sim detection data.
+
+    python -m grasp_detector.train --data data/detection --data data/detection_s1 \
+        --minutes 42 --out out/detector/compact \
+        --export services/detector/grasp_detector/weights/detector.pt
+
+Validation uses the ``test`` split of the first --data folder (never trained on). The run
+folder gets last.pt (full state, for --resume), best.pt (servable, best validation mAP),
+final.pt (servable, end of the schedule), log.jsonl and MODEL_CARD.md; --export copies
+final.pt and the card where the service loads them from. With --minutes the cosine schedule
+runs on wall-clock time, so the run ends annealed when its budget is spent.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import logging
+import os
+import shlex
+import shutil
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+import torch
+from tqdm import tqdm
+
+from grasp_detector.engine import (
+    NonFiniteLoss,
+    Schedule,
+    concat_sets,
+    evaluate,
+    load_split,
+    train_one_epoch,
+)
+from grasp_detector.model import BACKBONES, ModelConfig, build_model, save_checkpoint
+from grasp_detector.presets import TrainPreset
+
+log = logging.getLogger("grasp-detector.train")
+
+
+def get_args_parser() -> argparse.ArgumentParser:
+    """Training flags; the defaults are the recipe of the shipped weights."""
+    p = argparse.ArgumentParser(
+        prog="python -m grasp_detector.train", description=__doc__.split("\n\n")[0]
+    )
+    p.add_argument(
+        "--data",
+        action="append",
+        type=Path,
+        default=None,
+        help="grasp_sim.dataset detection folder (repeatable; default data/detection)",
+    )
+    p.add_argument("--backbone", choices=BACKBONES, default="compact")
+    p.add_argument("--epochs", type=int, default=200, help="upper bound on epochs")
+    p.add_argument(
+        "--minutes",
+        type=float,
+        default=None,
+        help="wall-clock budget; the schedule runs on time and training stops when it is spent",
+    )
+    p.add_argument("--batch-size", type=int, default=8)
+    p.add_argument("--opt", choices=["adamw", "sgd"], default="adamw")
+    p.add_argument("--lr", type=float, default=2e-3, help="peak learning rate")
+    p.add_argument("--weight-decay", type=float, default=1e-4)
+    p.add_argument("--warmup-steps", type=int, default=300)
+    p.add_argument("--clip-grad", type=float, default=10.0)
+    p.add_argument("--color", type=float, default=1.0, help="colour jitter strength (0 = off)")
+    p.add_argument("--no-dihedral", action="store_true", help="no flips / quarter turns")
+    p.add_argument(
+        "--hard-negatives",
+        type=int,
+        default=8,
+        help="RoIs per unknown-object box (from DIR/distractors.json) trained as background; 0 = off",
+    )
+    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--threads", type=int, default=2, help="torch CPU threads")
+    p.add_argument("--eval-every", type=int, default=2, help="validate every N epochs (and last)")
+    p.add_argument("--out", type=Path, default=Path("out/detector/run"), help="run folder")
+    p.add_argument("--export", type=Path, default=None, help="copy final.pt (and card) here")
+    p.add_argument("--resume", type=Path, default=None, help="continue from a last.pt")
+    p.add_argument("--limit", type=int, default=None, help="train on the first N images (smoke)")
+    p.add_argument("--no-progress", action="store_true")
+    return p
+
+
+def _dataset_seed(root: Path) -> int | None:
+    summary = root / "summary.json"
+    if summary.is_file():
+        return json.loads(summary.read_text()).get("seed")
+    return None
+
+
+def write_model_card(path: Path, info: dict) -> None:
+    """A short model card: what was trained on what, with which command, how well, how long."""
+    v = info["val"]
+    lines = [
+        f"# grasp-detector model card: {info['model_id']}",
+        "",
+        "Faster R-CNN (torchvision), four classes (cylinder, parallelepiped, toroid + background),",
+        f"backbone `{info['backbone']}`, trained from scratch (no pretrained weights).",
+        "",
+        "## Training",
+        f"- command: `{info['command']}`",
+        f"- data: {', '.join(info['data'])} (dataset seeds {info['data_seeds']}), "
+        f"{info['train_images']} training images; validation = test split of {info['data'][0]} "
+        f"({info['val_images']} images)",
+        f"- hard negatives: {info['hard_negative_boxes']} boxes of unknown objects, "
+        f"{info['hard_negative_copies']} RoIs each, trained as background",
+        f"- epochs run: {info['epochs_run']}, steps: {info['steps']}, batch {info['batch_size']}",
+        f"- wall time: {info['train_minutes']:.1f} min on {info['machine']} "
+        f"({info['threads']} torch threads; the CPU was shared)",
+        f"- parameters: {info['parameters']:,}; checkpoint {info['checkpoint_mb']:.2f} MB",
+        "",
+        "## Validation (seed-0 test split, pycocotools)",
+        f"- mAP@[.5:.95] {v['map']:.4f}, mAP@.5 {v['map50']:.4f}",
+        "- AP@.5 per class: " + ", ".join(f"{k} {x:.4f}" for k, x in v["ap50"].items()),
+        "",
+        "## Evaluation on fresh sim seeds",
+        "See `python -m grasp_detector.evaluate --weights <this file> --n 200 --seed 1000 --json`;",
+        "the numbers measured for the shipped weights are in the service README.",
+        "",
+    ]
+    path.write_text("\n".join(lines))
+
+
+def main(argv: list[str] | None = None) -> int:
+    """Train, validate, checkpoint; print a JSON summary on stdout."""
+    args = get_args_parser().parse_args(argv)
+    logging.basicConfig(level="INFO", format="%(asctime)s %(name)s %(levelname)s %(message)s")
+    torch.set_num_threads(args.threads)
+    torch.manual_seed(args.seed)
+    rng = np.random.default_rng(args.seed)
+    roots = args.data or [Path("data/detection")]
+    args.out.mkdir(parents=True, exist_ok=True)
+
+    t_load = time.monotonic()
+    train = concat_sets([load_split(r, "train") for r in roots])
+    val = load_split(roots[0], "test")
+    if args.limit:
+        for name in ("images", "boxes", "labels", "image_ids", "records"):
+            setattr(train, name, getattr(train, name)[: args.limit])
+        train.hard = train.hard[: args.limit] if train.hard else None
+    log.info(
+        "train %d images from %s, validation %d images (loaded in %.0f s)",
+        len(train),
+        ", ".join(map(str, roots)),
+        len(val),
+        time.monotonic() - t_load,
+    )
+
+    config = ModelConfig.for_backbone(args.backbone)
+    config.hard_negative_copies = args.hard_negatives
+    n_hard = sum(len(h) for h in train.hard or [])
+    log.info("%d unknown-object boxes as hard negatives (x%d)", n_hard, args.hard_negatives)
+    model = build_model(args.backbone, config)
+    params = [p for p in model.parameters() if p.requires_grad]
+    if args.opt == "sgd":
+        opt: torch.optim.Optimizer = torch.optim.SGD(
+            params, lr=args.lr, momentum=0.9, weight_decay=args.weight_decay
+        )
+    else:
+        opt = torch.optim.AdamW(params, lr=args.lr, weight_decay=args.weight_decay)
+    steps_per_epoch = len(train) // args.batch_size
+    schedule = Schedule(
+        opt,
+        args.lr,
+        args.warmup_steps,
+        total_steps=None if args.minutes else args.epochs * steps_per_epoch,
+        minutes=args.minutes,
+    )
+    start_epoch, best = 1, -1.0
+    if args.resume:
+        state = torch.load(args.resume, map_location="cpu", weights_only=False)
+        model.load_state_dict(state["model"])
+        opt.load_state_dict(state["optimizer"])
+        rng.bit_generator.state = state["rng"]
+        schedule.steps = state["steps"]
+        schedule.elapsed_before = state["elapsed"]
+        start_epoch, best = state["epoch"] + 1, state["best"]
+    hparams = {k: (str(v) if isinstance(v, Path) else v) for k, v in vars(args).items()}
+    hparams["data"] = [str(d) for d in roots]
+    hparams["data_seeds"] = [_dataset_seed(r) for r in roots]
+    hparams["train_images"] = len(train)
+    hparams["hard_negative_boxes"] = n_hard
+    command = "python -m grasp_detector.train " + " ".join(
+        shlex.quote(a) for a in (argv if argv is not None else sys.argv[1:])
+    )
+    hparams["command"] = command
+    preset = TrainPreset(dihedral=not args.no_dihedral, color=args.color)
+
+    t0 = time.monotonic() - (schedule.elapsed_before if args.resume else 0.0)
+    logf = (args.out / "log.jsonl").open("a")
+    epoch = start_epoch - 1
+    val_metrics: dict = {}
+    bar = tqdm(
+        range(start_epoch, args.epochs + 1),
+        desc="train",
+        unit="epoch",
+        disable=args.no_progress,
+        file=sys.stderr,
+    )
+    try:
+        for epoch in bar:
+            losses = train_one_epoch(
+                model,
+                opt,
+                schedule,
+                train,
+                preset,
+                rng,
+                args.batch_size,
+                epoch,
+                clip_grad=args.clip_grad,
+                progress=not args.no_progress,
+            )
+            finished = schedule.done() or epoch == args.epochs
+            row = {
+                "epoch": epoch,
+                "steps": schedule.steps,
+                "lr": opt.param_groups[0]["lr"],
+                "minutes": round((time.monotonic() - t0) / 60, 2),
+                **{k: round(v, 5) for k, v in losses.items()},
+            }
+            if epoch % args.eval_every == 0 or finished:
+                val_metrics = evaluate(model, val)
+                row |= {
+                    "val_map": round(val_metrics["map"], 4),
+                    "val_map50": round(val_metrics["map50"], 4),
+                }
+                bar.set_postfix(loss=f"{losses['loss']:.3f}", map=f"{val_metrics['map']:.3f}")
+                if val_metrics["map"] > best:
+                    best = val_metrics["map"]
+                    save_checkpoint(
+                        args.out / "best.pt", model, config, hparams, epoch, {"val": val_metrics}
+                    )
+            logf.write(json.dumps(row) + "\n")
+            logf.flush()
+            log.info("%s", json.dumps(row))
+            torch.save(
+                {
+                    "model": model.state_dict(),
+                    "optimizer": opt.state_dict(),
+                    "rng": rng.bit_generator.state,
+                    "epoch": epoch,
+                    "steps": schedule.steps,
+                    "elapsed": time.monotonic() - t0,
+                    "best": best,
+                    "args": hparams,
+                    "config": config.to_dict(),
+                },
+                args.out / "last.pt",
+            )
+            if finished:
+                break
+    except NonFiniteLoss as err:
+        log.error("%s: stopping; last.pt holds the last finite state", err)
+        return 1
+    finally:
+        logf.close()
+    minutes = (time.monotonic() - t0) / 60
+    if not val_metrics:
+        val_metrics = evaluate(model, val)
+    extra = {"train_minutes": round(minutes, 2), "epochs_run": epoch, "steps": schedule.steps}
+    model_id = save_checkpoint(
+        args.out / "final.pt", model, config, hparams, epoch, {"val": val_metrics}, extra
+    )
+    card = {
+        "model_id": model_id,
+        "backbone": args.backbone,
+        "command": command,
+        "data": hparams["data"],
+        "data_seeds": hparams["data_seeds"],
+        "train_images": len(train),
+        "val_images": len(val),
+        "hard_negative_boxes": n_hard,
+        "hard_negative_copies": args.hard_negatives,
+        "epochs_run": epoch,
+        "steps": schedule.steps,
+        "batch_size": args.batch_size,
+        "train_minutes": minutes,
+        "machine": f"{os.cpu_count()}-core CPU",
+        "threads": args.threads,
+        "parameters": sum(p.numel() for p in model.parameters()),
+        "checkpoint_mb": (args.out / "final.pt").stat().st_size / 1e6,
+        "val": val_metrics,
+    }
+    write_model_card(args.out / "MODEL_CARD.md", card)
+    if args.export:
+        args.export.parent.mkdir(parents=True, exist_ok=True)
+        shutil.copyfile(args.out / "final.pt", args.export)
+        shutil.copyfile(args.out / "MODEL_CARD.md", args.export.parent / "MODEL_CARD.md")
+    summary = {k: card[k] for k in ("model_id", "epochs_run", "steps", "train_minutes", "val")}
+    summary["checkpoint"] = str(args.export or args.out / "final.pt")
+    print(json.dumps(summary))
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())

@@ -1,0 +1,211 @@
+"""DetectorService in-process on a real router: detect, clear errors for bad input, stream."""
+
+import time
+
+import numpy as np
+import pytest
+import zenoh
+
+from grasp_bus import keys
+from grasp_bus.client import call, call_retry
+from grasp_bus.errors import BusError, ErrorCode
+from grasp_bus.messages import (
+    CameraModel,
+    Detection,
+    DetectReply,
+    DetectRequest,
+    Frame,
+    Image,
+    decode,
+    encode,
+)
+from grasp_detector.service import DetectorService, image_array
+
+RGB = np.random.default_rng(0).integers(0, 255, (224, 224, 3), dtype=np.uint8)
+
+
+class StubDetector:
+    """Reports the mean pixel value as the score of one fixed box: shows which image it saw."""
+
+    model_id = "stub-v0"
+
+    def __init__(self, delay=0.0):
+        self.delay = delay
+        self.calls = 0
+
+    def detect(self, rgb, score_threshold=None):
+        self.calls += 1
+        time.sleep(self.delay)
+        return [Detection(label="toroid", score=float(rgb.mean()) / 255, box=[1, 2, 3, 4])]
+
+
+@pytest.fixture
+def service(session):
+    svc = DetectorService(session, StubDetector(), stream=True, max_frame_age=0)
+    yield svc
+    svc.close()
+
+
+def _frame(seq, rgb=RGB, stamp=None):
+    cam = CameraModel(
+        fx=1, fy=1, cx=112, cy=112, width=224, height=224, position=[0, 0, 0], rotation=[0] * 9
+    )
+    return Frame(
+        seq=seq,
+        stamp=time.time() if stamp is None else stamp,
+        sim_time=0.0,
+        image=Image.from_array(rgb),
+        camera=cam,
+        arm_q=[0, 0, 0, 0],
+        scene_seed=0,
+    )
+
+
+def test_detect(service, session):
+    rep = call_retry(
+        session,
+        keys.DETECTOR_DETECT,
+        DetectRequest(image=Image.from_array(RGB), seq=5),
+        DetectReply,
+    )
+    assert rep.model == "stub-v0" and rep.seq == 5 and rep.detections[0].label == "toroid"
+    assert abs(rep.detections[0].score - RGB.mean() / 255) < 1e-6
+
+
+def test_jpeg_accepted(service, session):
+    import cv2
+
+    ok, buf = cv2.imencode(".jpg", RGB[..., ::-1])
+    img = Image(width=224, height=224, encoding="jpeg", data=buf.tobytes())
+    rep = call_retry(session, keys.DETECTOR_DETECT, DetectRequest(image=img), DetectReply)
+    assert rep.detections
+
+
+def _raw(**image):
+    return encode(DetectRequest(image=Image(**image)))
+
+
+GOOD = encode(DetectRequest(image=Image.from_array(RGB)))
+
+
+@pytest.mark.parametrize(
+    "payload,code,text",
+    [
+        (
+            _raw(width=224, height=224, data=RGB.tobytes()[:-5]),
+            ErrorCode.BAD_REQUEST,
+            "needs 150528 bytes, got 150523",
+        ),
+        (
+            _raw(width=100, height=100, data=bytes(30000)),
+            ErrorCode.BAD_REQUEST,
+            "takes 224x224 rgb8 images, got 100x100",
+        ),
+        (
+            _raw(width=224, height=224, encoding="bgr8", data=RGB.tobytes()),
+            ErrorCode.BAD_REQUEST,
+            "encoding 'bgr8' not one of rgb8, mono8, jpeg",
+        ),
+        (
+            _raw(width=224, height=224, encoding="mono8", data=bytes(224 * 224)),
+            ErrorCode.BAD_REQUEST,
+            "got 'mono8'",
+        ),
+        (
+            _raw(width=224, height=224, encoding="jpeg", data=b"\xff\xd8garbage"),
+            ErrorCode.BAD_REQUEST,
+            "does not decode",
+        ),
+        (GOOD[: len(GOOD) // 2], ErrorCode.BAD_REQUEST, "not a valid DetectRequest"),
+        (b"\x93\x01\x02", ErrorCode.BAD_REQUEST, "not a valid DetectRequest"),
+        (bytes(3 * 1024 * 1024), ErrorCode.PAYLOAD_TOO_LARGE, "exceeds the 1048576-byte limit"),
+    ],
+    ids=["byte-count", "size-100", "encoding", "mono8", "bad-jpeg", "truncated", "garbage", "huge"],
+)
+def test_bad_inputs_get_clear_errors_and_it_keeps_serving(service, session, payload, code, text):
+    call_retry(
+        session, keys.DETECTOR_DETECT, DetectRequest(image=Image.from_array(RGB)), DetectReply
+    )
+    with pytest.raises(BusError) as err:
+        call(session, keys.DETECTOR_DETECT, None, DetectReply, payload=payload)
+    assert err.value.code == code and text in err.value.message, err.value.message
+    rep = call(
+        session, keys.DETECTOR_DETECT, DetectRequest(image=Image.from_array(RGB)), DetectReply
+    )
+    assert rep.model == "stub-v0"
+
+
+def test_jpeg_of_wrong_size_is_refused():
+    import cv2
+
+    ok, buf = cv2.imencode(".jpg", np.zeros((50, 80, 3), np.uint8))
+    with pytest.raises(BusError, match="decodes to 80x50"):
+        image_array(Image(width=224, height=224, encoding="jpeg", data=buf.tobytes()))
+
+
+def test_stream_publishes_detections_for_frames(service, session):
+    got = []
+    sub = session.declare_subscriber(
+        keys.DETECTOR_DETECTIONS, lambda s: got.append(decode(s.payload.to_bytes(), DetectReply))
+    )
+    pub = session.declare_publisher(keys.SIM_FRAME)
+    time.sleep(0.3)
+    for seq in range(1, 6):
+        pub.put(encode(_frame(seq)))
+        time.sleep(0.05)
+    deadline = time.monotonic() + 5
+    while len(got) < 5 and time.monotonic() < deadline:
+        time.sleep(0.05)
+    sub.undeclare()
+    pub.undeclare()
+    assert [r.seq for r in got] == [1, 2, 3, 4, 5]
+    assert all(r.model == "stub-v0" and r.stamp > 0 for r in got)
+
+
+def test_stream_keeps_only_the_latest_frame(router):
+    """A slow model sees the newest frame, never a backlog; stale frames are dropped."""
+    from grasp_bus.config import make_config
+
+    with zenoh.open(make_config(connect=[router], connect_timeout=10)) as s:
+        det = StubDetector(delay=0.3)
+        svc = DetectorService(s, det, stream=True, max_frame_age=5.0)
+        got = []
+        sub = s.declare_subscriber(
+            keys.DETECTOR_DETECTIONS,
+            lambda x: got.append(decode(x.payload.to_bytes(), DetectReply)),
+        )
+        pub = s.declare_publisher(keys.SIM_FRAME)
+        time.sleep(0.3)
+        pub.put(encode(_frame(1, stamp=time.time() - 60)))  # stale: dropped
+        time.sleep(0.2)
+        for seq in range(2, 22):  # 20 frames in ~0.2 s while each detection takes 0.3 s
+            pub.put(encode(_frame(seq)))
+            time.sleep(0.01)
+        time.sleep(1.5)
+        sub.undeclare()
+        pub.undeclare()
+        svc.close()
+    seqs = [r.seq for r in got]
+    assert 1 not in seqs and svc.stats["frames_stale"] == 1
+    assert seqs[-1] == 21 and len(seqs) <= 4, seqs  # the first, maybe one more, the last
+    assert seqs == sorted(seqs)
+
+
+def test_service_survives_a_detector_error(session):
+    class Broken(StubDetector):
+        def detect(self, rgb, score_threshold=None):
+            raise RuntimeError("boom")
+
+    svc = DetectorService(session, Broken(), stream=False)
+    try:
+        for _ in range(2):
+            with pytest.raises(BusError) as err:
+                call_retry(
+                    session,
+                    keys.DETECTOR_DETECT,
+                    DetectRequest(image=Image.from_array(RGB)),
+                    DetectReply,
+                )
+            assert err.value.code == ErrorCode.INTERNAL and "boom" in err.value.message
+    finally:
+        svc.close()

@@ -1,0 +1,244 @@
+"""The whole pick over Zenoh: router, sim, detector, angle and planner as real processes."""
+
+import os
+import signal
+import subprocess
+import sys
+import threading
+import time
+
+import msgspec
+import numpy as np
+import pytest
+import zenoh
+
+from grasp_bus import keys
+from grasp_bus.client import call, call_retry
+from grasp_bus.config import make_config
+from grasp_bus.errors import BusError, ErrorCode
+from grasp_bus.messages import (
+    CaptureRequest,
+    Frame,
+    GraspRequest,
+    GraspResult,
+    ResetRequest,
+    RobotDescription,
+    SceneReply,
+    TruthReply,
+)
+from grasp_bus.testing import Proc, free_port, start_service, wait_port
+
+PICK_TIMEOUT = 60
+DETECTOR = os.environ.get("GRASP_TEST_DETECTOR", "faster-rcnn")  # the default detector
+
+
+class Stack:
+    """A router and the five services on their own port, each process stopped by pid."""
+
+    def __init__(self, tmp, pace="fast", detector=DETECTOR):
+        self.tmp = str(tmp)
+        port = free_port()
+        self.endpoint = f"tcp/127.0.0.1:{port}"
+        self.router = Proc(
+            [sys.executable, "-m", "grasp_bus.router", "-l", self.endpoint],
+            log_path=os.path.join(self.tmp, "router.log"),
+        )
+        wait_port(port)
+        self.sim = start_service(
+            "grasp_sim.main", self.endpoint, "sim", ["--rate", "5", "--pace", pace], self.tmp
+        )
+        self.detector = self.start_detector(detector)
+        self.angle = start_service("grasp_angle.main", self.endpoint, "angle", [], self.tmp)
+        self.planner = start_service(
+            "grasp_planner.main", self.endpoint, "planner", ["--detect-timeout", "3"], self.tmp
+        )
+        self.session = zenoh.open(make_config(connect=[self.endpoint], connect_timeout=10))
+
+    def start_detector(self, model):
+        return start_service(
+            "grasp_detector.main", self.endpoint, "detector", ["--model", model], self.tmp
+        )
+
+    def close(self):
+        self.session.close()
+        for p in (self.planner, self.angle, self.detector, self.sim, self.router):
+            p.stop()
+
+    def reset(self, seed, gripper=None, **kw):
+        return call_retry(
+            self.session,
+            keys.SIM_RESET,
+            ResetRequest(seed=seed, gripper=gripper, **kw),
+            SceneReply,
+            timeout=10,
+        )
+
+    def pick(self, obj, **kw):
+        return call_retry(
+            self.session,
+            keys.PLANNER_GRASP,
+            GraspRequest(object=obj, **kw),
+            GraspResult,
+            timeout=PICK_TIMEOUT,
+        )
+
+    def arm_q(self):
+        return np.array(call_retry(self.session, keys.SIM_CAPTURE, CaptureRequest(), Frame).arm_q)
+
+    def lifted(self, obj):
+        desc = call_retry(self.session, keys.SIM_ROBOT, None, RobotDescription)
+        truth = call_retry(self.session, keys.SIM_TRUTH, None, TruthReply)
+        z = next(o.position[2] for o in truth.objects if o.name == obj)
+        return z - desc.params["objects"][obj]["rest_z"]
+
+
+@pytest.fixture(scope="module")
+def stack(tmp_path_factory):
+    s = Stack(tmp_path_factory.mktemp("stack"))
+    yield s
+    s.close()
+
+
+def _explain(res):
+    return f"{res.error} stages={[(st.name, st.ok, st.detail) for st in res.stages]}"
+
+
+@pytest.mark.parametrize("gripper", ["two", "three"])
+@pytest.mark.parametrize("obj", ["cylinder", "parallelepiped", "toroid"])
+def test_each_object_with_each_gripper(stack, obj, gripper):
+    seed = 3100 + 10 * ["cylinder", "parallelepiped", "toroid"].index(obj) + len(gripper)
+    stack.reset(seed, gripper=gripper)
+    res = stack.pick(obj, place_back=False)
+    assert res.success, _explain(res)
+    assert res.gripper == gripper and res.held == obj
+    assert stack.lifted(obj) > 0.08
+    names = [st.name for st in res.stages]
+    assert names[:4] == ["describe", "observe", "detect", "locate"] and "verify" in names
+    assert res.models["detector"] and (obj != "parallelepiped" or res.models["angle"])
+
+
+def test_pick_with_tool_change_and_place_back(stack):
+    stack.reset(3300, gripper="two")
+    res = stack.pick("cylinder", gripper="three")
+    assert res.success and res.gripper == "three", _explain(res)
+    assert abs(stack.lifted("cylinder")) < 0.01  # put back down
+    assert any("tool change" in st.detail for st in res.stages)
+
+
+def test_object_out_of_reach_is_refused_without_motion(stack):
+    stack.reset(3400, gripper="two", poses={"cylinder": [0.555, 0.13, 0.0]})  # r = 0.570 m, in view
+    q_obs = call_retry(stack.session, keys.SIM_ROBOT, None, RobotDescription).params[
+        "observation_pose"
+    ]
+    res = stack.pick("cylinder")
+    assert not res.success and res.error.code == "out_of_limits", _explain(res)
+    assert "out of reach" in res.error.message and "annulus" in res.error.message
+    assert [st.name for st in res.stages][-1] == "locate"
+    # the arm only went to look: it stays at the observation pose, never approached
+    assert np.allclose(stack.arm_q(), q_obs, atol=2e-3), (
+        "the arm moved towards an unreachable object"
+    )
+
+
+def test_missing_object_is_a_clear_error(stack):
+    stack.reset(3500, objects=["toroid"])
+    res = stack.pick("cylinder")
+    assert not res.success and res.error.code == "not_found"
+    assert "no cylinder in view" in res.error.message
+
+
+@pytest.mark.parametrize(
+    "payload,text",
+    [
+        (b"\x00\x01garbage", "not a valid GraspRequest"),
+        (msgspec.msgpack.encode({"object": "banana"}), "unknown object 'banana'"),
+        (msgspec.msgpack.encode({"object": "toroid", "speed": 3}), "unknown field"),
+        (msgspec.msgpack.encode({"object": "toroid", "gripper": "five"}), "unknown gripper"),
+    ],
+)
+def test_garbage_to_the_planner_gets_error_replies(stack, payload, text):
+    with pytest.raises(BusError) as e:
+        call(stack.session, keys.PLANNER_GRASP, None, GraspResult, timeout=10, payload=payload)
+    assert e.value.code == ErrorCode.BAD_REQUEST and text in e.value.message
+    assert stack.planner.alive()
+
+
+def test_detector_swapped_live_for_the_classic_one(stack):
+    stack.detector.stop()
+    stack.detector = stack.start_detector("classic")
+    try:
+        for i, obj in enumerate(["cylinder", "toroid"]):
+            stack.reset(3600 + i)
+            res = stack.pick(obj, place_back=False)
+            assert res.success, _explain(res)
+            assert res.models["detector"].startswith("classic")
+        assert stack.sim.alive() and stack.planner.alive()
+    finally:
+        stack.detector.stop()
+        stack.detector = stack.start_detector(DETECTOR)
+
+
+@pytest.fixture(scope="module")
+def rt_stack(tmp_path_factory):
+    s = Stack(tmp_path_factory.mktemp("rt"), pace="realtime")
+    yield s
+    s.close()
+
+
+def test_detector_killed_mid_pick_then_restarted(rt_stack):
+    s = rt_stack
+    s.reset(3700)
+    box = {}
+    t = threading.Thread(target=lambda: box.setdefault("res", s.pick("cylinder", place_back=False)))
+    t.start()
+    time.sleep(0.5)  # the arm is moving to the observation pose (real time)
+    os.kill(s.detector.pid, signal.SIGKILL)
+    killed = time.monotonic()
+    t.join(PICK_TIMEOUT)
+    res = box["res"]
+    assert time.monotonic() - killed < 10
+    assert not res.success and res.error.code in ("no_reply", "timeout"), _explain(res)
+    assert "detector" in res.error.message
+    q = s.arm_q()
+    time.sleep(0.5)
+    assert np.allclose(s.arm_q(), q, atol=1e-4), "the arm keeps moving after the failure"
+    s.detector.stop()
+    s.detector = s.start_detector(DETECTOR)
+    res = s.pick("cylinder")
+    assert res.success, _explain(res)
+
+
+def test_second_pick_while_busy_gets_busy(rt_stack):
+    s = rt_stack
+    s.reset(3800)
+    box = {}
+    t = threading.Thread(target=lambda: box.setdefault("res", s.pick("toroid")))
+    t.start()
+    time.sleep(0.5)
+    with pytest.raises(BusError) as e:
+        call(
+            s.session, keys.PLANNER_GRASP, GraspRequest(object="cylinder"), GraspResult, timeout=10
+        )
+    t.join(PICK_TIMEOUT)
+    assert e.value.code == ErrorCode.BUSY and "busy picking the toroid" in e.value.message
+    assert box["res"].success, _explain(box["res"])
+
+
+def test_operator_cli_pick(stack):
+    stack.reset(3900, gripper="two")
+    r = subprocess.run(
+        [sys.executable, "-m", "grasp_operator", "-e", stack.endpoint, "--json", "pick", "toroid"],
+        capture_output=True,
+        text=True,
+        timeout=120,
+    )
+    assert r.returncode == 0, r.stderr
+    assert '"success": true' in r.stdout
+    stack.reset(3901, objects=["toroid"])
+    r = subprocess.run(
+        [sys.executable, "-m", "grasp_operator", "-e", stack.endpoint, "pick", "cylinder"],
+        capture_output=True,
+        text=True,
+        timeout=120,
+    )
+    assert r.returncode == 1 and "no cylinder in view" in r.stderr
