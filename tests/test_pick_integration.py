@@ -26,7 +26,7 @@ from grasp_bus.messages import (
     SceneReply,
     TruthReply,
 )
-from grasp_bus.testing import Proc, free_port, start_service, wait_port
+from grasp_bus.testing import start_router, start_service
 
 PICK_TIMEOUT = 60
 DETECTOR = os.environ.get("GRASP_TEST_DETECTOR", "faster-rcnn")  # the default detector
@@ -37,13 +37,7 @@ class Stack:
 
     def __init__(self, tmp, pace="fast", detector=DETECTOR):
         self.tmp = str(tmp)
-        port = free_port()
-        self.endpoint = f"tcp/127.0.0.1:{port}"
-        self.router = Proc(
-            [sys.executable, "-m", "grasp_bus.router", "-l", self.endpoint],
-            log_path=os.path.join(self.tmp, "router.log"),
-        )
-        wait_port(port)
+        self.endpoint, self.router = start_router(os.path.join(self.tmp, "router.log"))
         self.sim = start_service(
             "grasp_sim.main", self.endpoint, "sim", ["--rate", "5", "--pace", pace], self.tmp
         )

@@ -10,7 +10,6 @@ from __future__ import annotations
 
 import argparse
 import json
-import sys
 import tempfile
 import time
 
@@ -23,7 +22,7 @@ from grasp_bus.client import call, call_retry
 from grasp_bus.config import make_config
 from grasp_bus.crops import CROP_SIZE, binarize
 from grasp_bus.messages import AngleReply, AngleRequest, Image
-from grasp_bus.testing import Proc, free_port, start_service, wait_port
+from grasp_bus.testing import Proc, start_router, start_service
 
 
 def synthetic_crop(angle_deg: float, size: int = CROP_SIZE) -> np.ndarray:
@@ -110,11 +109,9 @@ def main(argv: list[str] | None = None) -> int:
     endpoint = args.connect
     try:
         if endpoint is None:
-            port = free_port()
-            endpoint = f"tcp/127.0.0.1:{port}"
             tmp = tempfile.mkdtemp(prefix="grasp-angle-bench-")
-            started.append(Proc([sys.executable, "-m", "grasp_bus.router", "-l", endpoint]))
-            wait_port(port)
+            endpoint, router = start_router()
+            started.append(router)
             started.append(start_service("grasp_angle.main", endpoint, "angle", [], tmp))
         out = {"estimate": [bus_latency(endpoint, args.seconds, k) for k in ("rgb", "binary")]}
     finally:

@@ -4,15 +4,12 @@ from __future__ import annotations
 
 import argparse
 import logging
-import signal
-import threading
-
-import zenoh
 
 from grasp_angle.model import DEFAULT_WEIGHTS
 from grasp_angle.presets import DEFAULT_TTA, TTA_MODES
 from grasp_bus.config import add_zenoh_args, config_from_args
 from grasp_bus.logs import setup_logging
+from grasp_bus.server import serve_until_signal
 
 log = logging.getLogger("grasp-angle")
 
@@ -67,16 +64,12 @@ def main(argv: list[str] | None = None) -> int:
     for m in models.values():
         log.info("%s model %s from %s", m.input, m.model_id, m.path)
     estimator = AngleEstimator(models, tta=args.tta)
-    stop = threading.Event()
-    signal.signal(signal.SIGTERM, lambda *_: stop.set())
-    signal.signal(signal.SIGINT, lambda *_: stop.set())
-    with zenoh.open(config_from_args(args)) as session:
-        svc = AngleService(session, estimator, workers=args.workers)
-        log.info("grasp-angle up (tta %s, %d torch thread(s))", args.tta, args.threads)
-        stop.wait()
-        svc.close()
-    log.info("grasp-angle stopped")
-    return 0
+    return serve_until_signal(
+        config_from_args(args),
+        lambda session: AngleService(session, estimator, workers=args.workers),
+        "grasp-angle",
+        f"tta {args.tta}, {args.threads} torch thread(s)",
+    )
 
 
 if __name__ == "__main__":

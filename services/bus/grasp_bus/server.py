@@ -9,11 +9,13 @@ Zenoh's own threads; handlers that must not overlap take their own locks.
 from __future__ import annotations
 
 import logging
+import signal
 import threading
 import uuid
 from collections.abc import Callable
 from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass
+from typing import Protocol
 
 import msgspec
 import zenoh
@@ -115,3 +117,31 @@ class Service:
         self._token.undeclare()
         self._queryable.undeclare()
         self._pool.shutdown(wait=True, cancel_futures=True)
+
+
+class Closeable(Protocol):
+    """Anything a service entry point starts on a session and must close at the end."""
+
+    def close(self) -> None:
+        """Stop serving."""
+
+
+def serve_until_signal(
+    conf: zenoh.Config, start: Callable[[zenoh.Session], Closeable], name: str, banner: str = ""
+) -> int:
+    """Open a session, start a service on it, serve until SIGINT/SIGTERM, then close cleanly.
+
+    Every service's main() ends here, so they all stop the same way (the local stack and the
+    tests send SIGTERM and expect a clean exit 0).
+    """
+    stop = threading.Event()
+    signal.signal(signal.SIGTERM, lambda *_: stop.set())
+    signal.signal(signal.SIGINT, lambda *_: stop.set())
+    svc_log = logging.getLogger(name)
+    with zenoh.open(conf) as session:
+        svc = start(session)
+        svc_log.info("%s up%s", name, f" ({banner})" if banner else "")
+        stop.wait()
+        svc.close()
+    svc_log.info("%s stopped", name)
+    return 0

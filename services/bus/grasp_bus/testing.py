@@ -85,6 +85,19 @@ def wait_port(port: int, timeout: float = 15.0) -> None:
     raise TimeoutError(f"nothing listens on 127.0.0.1:{port} after {timeout} s")
 
 
+def start_router(log_path: str | None = None) -> tuple[str, Proc]:
+    """A grasp_bus.router process on a free loopback port, listening; (endpoint, process)."""
+    port = free_port()
+    endpoint = f"tcp/127.0.0.1:{port}"
+    proc = Proc([sys.executable, "-m", "grasp_bus.router", "-l", endpoint], log_path=log_path)
+    try:
+        wait_port(port)
+    except TimeoutError:
+        proc.stop()
+        raise
+    return endpoint, proc
+
+
 def start_service(
     module: str, endpoint: str, name: str, args: list[str], tmp: str, timeout: float = 90.0
 ) -> Proc:
@@ -112,12 +125,9 @@ def start_service(
 @pytest.fixture(scope="session")
 def router(tmp_path_factory: pytest.TempPathFactory) -> Iterator[str]:
     """A real router process (grasp_bus.router) on a free loopback port; yields its endpoint."""
-    port = free_port()
-    endpoint = f"tcp/127.0.0.1:{port}"
     log = tmp_path_factory.mktemp("router") / "router.log"
-    proc = Proc([sys.executable, "-m", "grasp_bus.router", "-l", endpoint], log_path=str(log))
+    endpoint, proc = start_router(str(log))
     try:
-        wait_port(port)
         yield endpoint
     finally:
         proc.stop()

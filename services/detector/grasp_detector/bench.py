@@ -16,7 +16,6 @@ from __future__ import annotations
 import argparse
 import json
 import socket
-import sys
 import tempfile
 import threading
 import time
@@ -28,7 +27,7 @@ from grasp_bus import keys
 from grasp_bus.client import alive_instances, call_retry
 from grasp_bus.config import DEFAULT_ENDPOINT, make_config
 from grasp_bus.messages import CaptureRequest, DetectReply, DetectRequest, Frame, decode, encode
-from grasp_bus.testing import Proc, free_port, start_service, wait_port
+from grasp_bus.testing import Proc, start_router, start_service
 
 
 def _router_up(endpoint: str) -> bool:
@@ -169,11 +168,9 @@ def main(argv: list[str] | None = None) -> int:
     out: dict = {}
     try:
         if not _router_up(endpoint):
-            endpoint = f"tcp/127.0.0.1:{free_port()}"
-            proc = Proc([sys.executable, "-m", "grasp_bus.router", "-l", endpoint])
+            endpoint, proc = start_router()
             started.append(("router", proc))
             names.append("router")
-            wait_port(int(endpoint.rsplit(":", 1)[1]))
         with zenoh.open(make_config(connect=[endpoint], connect_timeout=10)) as s:
             own_sim = not alive_instances(s, "sim")
             if own_sim:

@@ -4,13 +4,10 @@ from __future__ import annotations
 
 import argparse
 import logging
-import signal
-import threading
-
-import zenoh
 
 from grasp_bus.config import add_zenoh_args, config_from_args
 from grasp_bus.logs import setup_logging
+from grasp_bus.server import serve_until_signal
 from grasp_detector.detect import DEFAULT_SCORE_THRESHOLD, MODELS
 
 log = logging.getLogger("grasp-detector")
@@ -86,27 +83,18 @@ def main(argv: list[str] | None = None) -> int:
         return 1
     detector.detect(np.zeros((IMAGE_SIZE, IMAGE_SIZE, 3), np.uint8))  # warm-up: first call is slow
     log.info("model %s (score >= %.2f)", detector.model_id, args.score_threshold)
-    stop = threading.Event()
-    signal.signal(signal.SIGTERM, lambda *_: stop.set())
-    signal.signal(signal.SIGINT, lambda *_: stop.set())
-    with zenoh.open(config_from_args(args)) as session:
-        svc = DetectorService(
+    return serve_until_signal(
+        config_from_args(args),
+        lambda session: DetectorService(
             session,
             detector,
             stream=args.stream,
             workers=args.workers,
             max_frame_age=args.max_frame_age,
-        )
-        log.info(
-            "grasp-detector up (%s, stream %s, %d thread(s))",
-            args.model,
-            "on" if args.stream else "off",
-            args.threads,
-        )
-        stop.wait()
-        svc.close()
-    log.info("grasp-detector stopped")
-    return 0
+        ),
+        "grasp-detector",
+        f"{args.model}, stream {'on' if args.stream else 'off'}, {args.threads} thread(s)",
+    )
 
 
 if __name__ == "__main__":

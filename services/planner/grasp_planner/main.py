@@ -4,13 +4,10 @@ from __future__ import annotations
 
 import argparse
 import logging
-import signal
-import threading
-
-import zenoh
 
 from grasp_bus.config import add_zenoh_args, config_from_args
 from grasp_bus.logs import setup_logging
+from grasp_bus.server import serve_until_signal
 
 log = logging.getLogger("grasp-planner")
 
@@ -43,16 +40,11 @@ def main(argv: list[str] | None = None) -> int:
 
     t = Timeouts()
     t.detect, t.angle, t.sim = args.detect_timeout, args.angle_timeout, args.sim_timeout
-    stop = threading.Event()
-    signal.signal(signal.SIGTERM, lambda *_: stop.set())
-    signal.signal(signal.SIGINT, lambda *_: stop.set())
-    with zenoh.open(config_from_args(args)) as session:
-        svc = PlannerService(session, t, args.speed)
-        log.info("grasp-planner up")
-        stop.wait()
-        svc.close()
-    log.info("grasp-planner stopped")
-    return 0
+    return serve_until_signal(
+        config_from_args(args),
+        lambda session: PlannerService(session, t, args.speed),
+        "grasp-planner",
+    )
 
 
 if __name__ == "__main__":

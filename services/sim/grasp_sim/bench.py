@@ -10,7 +10,6 @@ from __future__ import annotations
 
 import argparse
 import json
-import sys
 import tempfile
 import threading
 import time
@@ -21,7 +20,7 @@ import zenoh
 from grasp_bus import keys
 from grasp_bus.config import make_config
 from grasp_bus.messages import Frame, decode
-from grasp_bus.testing import Proc, free_port, start_service, wait_port
+from grasp_bus.testing import Proc, start_router, start_service
 
 
 def physics_speed(seconds: float = 20.0) -> dict:
@@ -104,11 +103,9 @@ def main(argv: list[str] | None = None) -> int:
     endpoint = args.connect
     try:
         if endpoint is None:
-            port = free_port()
-            endpoint = f"tcp/127.0.0.1:{port}"
             tmp = tempfile.mkdtemp(prefix="grasp-bench-")
-            started.append(Proc([sys.executable, "-m", "grasp_bus.router", "-l", endpoint]))
-            wait_port(port)
+            endpoint, router = start_router()
+            started.append(router)
             started.append(
                 start_service(
                     "grasp_sim.main",

@@ -4,13 +4,10 @@ from __future__ import annotations
 
 import argparse
 import logging
-import signal
-import threading
-
-import zenoh
 
 from grasp_bus.config import add_zenoh_args, config_from_args
 from grasp_bus.logs import setup_logging
+from grasp_bus.server import serve_until_signal
 
 log = logging.getLogger("grasp-sim")
 
@@ -57,11 +54,9 @@ def main(argv: list[str] | None = None) -> int:
 
     world = World()
     world.reset(args.seed, gripper=args.gripper)
-    stop = threading.Event()
-    signal.signal(signal.SIGTERM, lambda *_: stop.set())
-    signal.signal(signal.SIGINT, lambda *_: stop.set())
-    with zenoh.open(config_from_args(args)) as session:
-        svc = SimService(
+    return serve_until_signal(
+        config_from_args(args),
+        lambda session: SimService(
             session,
             world,
             rate=args.rate,
@@ -70,12 +65,10 @@ def main(argv: list[str] | None = None) -> int:
             height=args.size,
             stream_encoding=args.stream_encoding,
             scene_seed=args.seed,
-        )
-        log.info("grasp-sim up: %.1f Hz frames, %s pacing", args.rate, args.pace)
-        stop.wait()
-        svc.close()
-    log.info("grasp-sim stopped")
-    return 0
+        ),
+        "grasp-sim",
+        f"{args.rate:.1f} Hz frames, {args.pace} pacing",
+    )
 
 
 if __name__ == "__main__":
