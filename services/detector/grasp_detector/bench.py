@@ -28,6 +28,7 @@ from grasp_bus.client import alive_instances, call_retry
 from grasp_bus.config import DEFAULT_ENDPOINT, make_config
 from grasp_bus.messages import CaptureRequest, DetectReply, DetectRequest, Frame, decode, encode
 from grasp_bus.testing import Proc, start_router, start_service
+from grasp_detector.detect import add_verifier_arg, verifier_choice
 
 
 def _router_up(endpoint: str) -> bool:
@@ -43,11 +44,17 @@ def _pct(values: list[float], q: float) -> float | None:
     return round(float(np.percentile(values, q)), 2) if values else None
 
 
-def in_process(model: str, weights: str | None, images: list[np.ndarray], n: int) -> dict:
+def in_process(
+    model: str,
+    weights: str | None,
+    images: list[np.ndarray],
+    n: int,
+    verifier: str | None = "default",
+) -> dict:
     """Median/p99 of detector.detect() in this process, at 1 and 2 torch threads."""
     from grasp_detector.detect import make_detector
 
-    det = make_detector(model, weights)
+    det = make_detector(model, weights, verifier=verifier)
     out: dict = {"model": det.model_id, "iterations": n}
     threads = (1, 2) if model == "faster-rcnn" else (1,)
     for t in threads:
@@ -156,6 +163,7 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("-e", "--connect", default=DEFAULT_ENDPOINT, help="stack to measure")
     p.add_argument("--model", choices=["faster-rcnn", "classic"], default="faster-rcnn")
     p.add_argument("--weights", default=None)
+    add_verifier_arg(p)
     p.add_argument("--detector-threads", type=int, default=1, help="for a detector it starts")
     p.add_argument("--iterations", type=int, default=200, help="in-process inference runs")
     p.add_argument("--json", action="store_true")
@@ -199,11 +207,14 @@ def main(argv: list[str] | None = None) -> int:
                 started.pop()[1].stop()
                 names.append("sim (captured frames, then stopped)")
             images = [f.image.to_array().copy() for f in frames]
-            out["in_process"] = in_process(args.model, args.weights, images, args.iterations)
+            out["in_process"] = in_process(
+                args.model, args.weights, images, args.iterations, verifier_choice(args.verifier)
+            )
             if not alive_instances(s, "detector"):
                 extra = ["--model", args.model, "--threads", str(args.detector_threads)]
                 if args.weights:
                     extra += ["--weights", args.weights]
+                extra += ["--verifier", args.verifier]
                 proc = start_service("grasp_detector.main", endpoint, "detector", extra, tmp)
                 started.append(("detector", proc))
                 names.append("detector")

@@ -30,10 +30,18 @@ class Detector(Protocol):
 
 
 class FasterRCNNDetector:
-    """A trained Faster R-CNN checkpoint behind the Detector contract (BN folded, eval mode)."""
+    """A trained Faster R-CNN checkpoint behind the Detector contract (BN folded, eval mode).
+
+    With a ``verifier`` checkpoint (the default when the shipped one exists) every raw
+    detection is relabelled and rescored by the crop verifier (grasp_detector.verifier);
+    the model id then names both networks.
+    """
 
     def __init__(
-        self, weights: str | Path, score_threshold: float = DEFAULT_SCORE_THRESHOLD
+        self,
+        weights: str | Path,
+        score_threshold: float = DEFAULT_SCORE_THRESHOLD,
+        verifier: str | Path | None = None,
     ) -> None:
         import torch
 
@@ -43,7 +51,17 @@ class FasterRCNNDetector:
         self.classes = CLASSES
         loaded = load_checkpoint(weights)
         self.model = fuse_for_inference(loaded.model)
-        self.model_id = loaded.model_id
+        self.detector_id = loaded.model_id
+        self.verifier = None
+        if verifier is not None:
+            from grasp_detector.verifier import load_verifier
+
+            self.verifier = load_verifier(verifier)
+        self.model_id = (
+            loaded.model_id
+            if self.verifier is None
+            else f"{loaded.model_id}+{self.verifier.model_id}"
+        )
         self.config = loaded.config
         self.meta = loaded.meta
         self.path = loaded.path
@@ -56,8 +74,12 @@ class FasterRCNNDetector:
 
         x = eval_preset(rgb, self.config.min_size)
         with self._lock, self._torch.inference_mode():
-            out = self.model([x])[0]
-        return {k: v.numpy() for k, v in out.items()}
+            out = {k: v.numpy() for k, v in self.model([x])[0].items()}
+            if self.verifier is not None:
+                from grasp_detector.verifier import rescore
+
+                out = rescore(rgb, out, self.verifier)
+        return out
 
     def detect(self, rgb: np.ndarray, score_threshold: float | None = None) -> list[Detection]:
         """Detections at or above ``score_threshold`` (default: the detector's), best first."""
@@ -75,15 +97,41 @@ class FasterRCNNDetector:
 
 
 def make_detector(
-    model: str, weights: str | Path | None = None, score_threshold: float = DEFAULT_SCORE_THRESHOLD
+    model: str,
+    weights: str | Path | None = None,
+    score_threshold: float = DEFAULT_SCORE_THRESHOLD,
+    verifier: str | Path | None = "default",
 ) -> Detector:
-    """Build the detector ``model`` names ('faster-rcnn' or 'classic')."""
+    """Build the detector ``model`` names ('faster-rcnn' or 'classic').
+
+    ``verifier``: a verifier checkpoint, "default" (the shipped one if it exists, and only
+    with the shipped detector weights) or None (the Faster R-CNN alone).
+    """
     if model == "faster-rcnn":
         from grasp_detector.model import DEFAULT_WEIGHTS
+        from grasp_detector.verifier import DEFAULT_VERIFIER
 
-        return FasterRCNNDetector(weights or DEFAULT_WEIGHTS, score_threshold)
+        if verifier == "default":
+            shipped = weights is None or Path(weights).resolve() == DEFAULT_WEIGHTS.resolve()
+            verifier = DEFAULT_VERIFIER if shipped and DEFAULT_VERIFIER.is_file() else None
+        return FasterRCNNDetector(weights or DEFAULT_WEIGHTS, score_threshold, verifier)
     if model == "classic":
         from grasp_detector.classic import ClassicDetector
 
         return ClassicDetector(score_threshold=score_threshold)
     raise ValueError(f"unknown model {model!r} (known: {', '.join(MODELS)})")
+
+
+def add_verifier_arg(p) -> None:
+    """``--verifier PATH|default|none``, the same on the service, evaluate and bench."""
+    p.add_argument(
+        "--verifier",
+        default="default",
+        help="crop verifier checkpoint; 'default' = the shipped one (with the shipped "
+        "detector weights), 'none' = the Faster R-CNN alone",
+    )
+
+
+def verifier_choice(value: str) -> str | None:
+    """The make_detector argument for a --verifier value."""
+    return None if value.lower() == "none" else value

@@ -36,6 +36,7 @@ class DetectionSet:
     coco: dict
     path: Path
     hard: list[np.ndarray] | None = None  # boxes of unknown objects (hard negatives), if known
+    truncation: list[np.ndarray] | None = None  # per box: fraction outside the frame, if known
 
     def __len__(self) -> int:
         return len(self.images)
@@ -51,7 +52,7 @@ def load_split(root: Path, split: str) -> DetectionSet:
     per_image: dict[int, list[dict]] = {im["id"]: [] for im in coco["images"]}
     for a in coco["annotations"]:
         per_image[a["image_id"]].append(a)
-    images, boxes, labels, ids = [], [], [], []
+    images, boxes, labels, ids, trunc = [], [], [], [], []
     for im in coco["images"]:
         bgr = cv2.imread(str(Path(root) / im["file_name"]), cv2.IMREAD_COLOR)
         if bgr is None:
@@ -62,21 +63,28 @@ def load_split(root: Path, split: str) -> DetectionSet:
         b[:, 2:] += b[:, :2]
         boxes.append(b)
         labels.append(np.array([a["category_id"] for a in anns], np.int64))
+        trunc.append(np.array([a.get("truncation", 0.0) for a in anns], np.float32))
         ids.append(im["id"])
     hard = None
     sidecar = Path(root) / "distractors.json"
-    if sidecar.is_file():
+    if sidecar.is_file():  # datasets made before grasp_sim wrote unknown_boxes itself
         known = json.loads(sidecar.read_text())["boxes"]
         hard = [np.array(known.get(str(i), []), np.float32).reshape(-1, 4) for i in ids]
-    return DetectionSet(images, boxes, labels, ids, coco["images"], coco, path, hard)
+    elif coco["images"] and all("unknown_boxes" in im for im in coco["images"]):
+        hard = [np.array(im["unknown_boxes"], np.float32).reshape(-1, 4) for im in coco["images"]]
+    has_trunc = all("truncation" in a for a in coco["annotations"])
+    return DetectionSet(
+        images, boxes, labels, ids, coco["images"], coco, path, hard, trunc if has_trunc else None
+    )
 
 
 def concat_sets(sets: list[DetectionSet]) -> DetectionSet:
     """Several training sets as one (evaluation always uses a single COCO file)."""
     if len(sets) == 1:
         return sets[0]
-    out = DetectionSet([], [], [], [], [], {}, sets[0].path, [])
+    out = DetectionSet([], [], [], [], [], {}, sets[0].path, [], [])
     for s in sets:
+        out.truncation += s.truncation or [np.zeros(len(b), np.float32) for b in s.boxes]
         out.hard += s.hard or [np.zeros((0, 4), np.float32) for _ in s.images]
         out.images += s.images
         out.boxes += s.boxes

@@ -12,6 +12,13 @@ Classification is per object instance, background included, as in the paper's co
 matrix: detections (score >= threshold) are matched greedily by score to the unmatched
 ground-truth object of highest IoU >= 0.5; an unmatched object counts as predicted
 background, an unmatched detection as a background object predicted as its class.
+
+Objects the frame cuts by more than half (``truncation`` > TRUNCATION_IGNORE, from the
+dataset's wide-view render; KITTI's hardest level stops at the same 50 %) are ignore regions,
+as COCO treats crowds: a detection on one is neither a hit nor a false positive, and missing
+one is not a miss. The strict figures over every annotated object are reported as well
+(``*_all_objects``). Unknown distractor objects are never ignored: any detection on one is a
+false positive, however little of it is in view.
 """
 
 from __future__ import annotations
@@ -26,12 +33,20 @@ from pathlib import Path
 
 import numpy as np
 
-from grasp_detector.detect import DEFAULT_SCORE_THRESHOLD, MODELS, Detector, make_detector
+from grasp_detector.detect import (
+    DEFAULT_SCORE_THRESHOLD,
+    MODELS,
+    Detector,
+    add_verifier_arg,
+    make_detector,
+    verifier_choice,
+)
 
 log = logging.getLogger("grasp-detector.evaluate")
 
 CLASSES = ("cylinder", "parallelepiped", "toroid")
 LABELS = ("background", *CLASSES)
+TRUNCATION_IGNORE = 0.5  # objects more than half outside the frame are ignore regions
 
 
 def iou(a: np.ndarray, b: np.ndarray) -> np.ndarray:
@@ -76,6 +91,56 @@ def match(
     return pairs, unmatched_gt, unmatched_det
 
 
+def ignored(data, i: int, truncation_ignore: float | None) -> np.ndarray:
+    """Boolean per ground-truth box of image ``i``: is it an ignore region?"""
+    n = len(data.boxes[i])
+    if truncation_ignore is None or data.truncation is None:
+        return np.zeros(n, bool)
+    return np.asarray(data.truncation[i]) > truncation_ignore
+
+
+def match_ignoring(
+    gt_boxes: np.ndarray,
+    gt_labels: np.ndarray,
+    ignore: np.ndarray,
+    boxes: np.ndarray,
+    labels: np.ndarray,
+    scores: np.ndarray,
+    same_class: bool = False,
+) -> tuple[list[tuple[int, int]], list[int], list[int]]:
+    """match() on the counted objects, then drop detections lying on an ignore region.
+
+    A detection lies on one when half of it is inside (COCO's rule for crowds). Indices
+    refer to the full gt arrays.
+    """
+    keep = np.flatnonzero(~ignore)
+    pairs, ugt, udet = match(gt_boxes[keep], gt_labels[keep], boxes, labels, scores, same_class)
+    pairs = [(int(keep[g]), d) for g, d in pairs]
+    ugt = [int(keep[g]) for g in ugt]
+    ign = np.asarray(gt_boxes).reshape(-1, 4)[ignore]
+    if len(ign) and udet:
+        b = np.asarray(boxes).reshape(-1, 4)[udet]
+        lt = np.maximum(b[:, None, :2], ign[None, :, :2])
+        rb = np.minimum(b[:, None, 2:], ign[None, :, 2:])
+        inter = np.prod(np.clip(rb - lt, 0, None), axis=2)
+        ioa = inter / np.maximum(np.prod(b[:, 2:] - b[:, :2], axis=1)[:, None], 1e-9)
+        udet = [d for d, r in zip(udet, ioa, strict=True) if r.max() < 0.5]
+    return pairs, ugt, udet
+
+
+def coco_with_ignore(data, truncation_ignore: float | None) -> tuple[dict, int]:
+    """The COCO ground truth with truncated objects marked iscrowd (pycocotools ignores them)."""
+    if truncation_ignore is None:
+        return data.coco, 0
+    anns, n = [], 0
+    for a in data.coco["annotations"]:
+        if a.get("truncation", 0.0) > truncation_ignore:
+            a = a | {"iscrowd": 1}
+            n += 1
+        anns.append(a)
+    return data.coco | {"annotations": anns}, n
+
+
 def run_detector(detector: Detector, images: list[np.ndarray]) -> tuple[list[dict], list[float]]:
     """All detections (no threshold) of every image as arrays, and per-image latency in ms."""
     out, ms = [], []
@@ -93,13 +158,15 @@ def run_detector(detector: Detector, images: list[np.ndarray]) -> tuple[list[dic
     return out, ms
 
 
-def confusion(data, preds: list[dict], threshold: float) -> np.ndarray:
+def confusion(
+    data, preds: list[dict], threshold: float, truncation_ignore: float | None = TRUNCATION_IGNORE
+) -> np.ndarray:
     """4x4 counts, rows = true (background first), columns = predicted."""
     cm = np.zeros((4, 4), int)
-    for gb, gl, p in zip(data.boxes, data.labels, preds, strict=True):
+    for i, (gb, gl, p) in enumerate(zip(data.boxes, data.labels, preds, strict=True)):
         keep = p["scores"] >= threshold
         b, lab, s = p["boxes"][keep], p["labels"][keep], p["scores"][keep]
-        pairs, ugt, udet = match(gb, gl, b, lab, s)
+        pairs, ugt, udet = match_ignoring(gb, gl, ignored(data, i, truncation_ignore), b, lab, s)
         for g, d in pairs:
             cm[gl[g], lab[d]] += 1
         for g in ugt:
@@ -109,12 +176,22 @@ def confusion(data, preds: list[dict], threshold: float) -> np.ndarray:
     return cm
 
 
-def false_positives(data, preds: list[dict], threshold: float) -> int:
+def false_positives(
+    data, preds: list[dict], threshold: float, truncation_ignore: float | None = TRUNCATION_IGNORE
+) -> int:
     """Detections that match no ground-truth object of their class at IoU >= 0.5."""
     fp = 0
-    for gb, gl, p in zip(data.boxes, data.labels, preds, strict=True):
+    for i, (gb, gl, p) in enumerate(zip(data.boxes, data.labels, preds, strict=True)):
         keep = p["scores"] >= threshold
-        _, _, udet = match(gb, gl, p["boxes"][keep], p["labels"][keep], p["scores"][keep], True)
+        _, _, udet = match_ignoring(
+            gb,
+            gl,
+            ignored(data, i, truncation_ignore),
+            p["boxes"][keep],
+            p["labels"][keep],
+            p["scores"][keep],
+            True,
+        )
         fp += len(udet)
     return fp
 
@@ -208,13 +285,17 @@ def evaluate_detector(
     threshold: float,
     out_dir: Path | None,
     name: str = "",
+    truncation_ignore: float | None = TRUNCATION_IGNORE,
 ) -> dict:
     """Every metric of one detector on a test set and a distractor set."""
     from grasp_detector.engine import coco_detections, coco_evaluate
 
     preds, ms = run_detector(detector, data.images)
-    coco = coco_evaluate(data.coco, coco_detections(preds, data.image_ids))
-    cm = confusion(data, preds, threshold)
+    gt, n_ignored = coco_with_ignore(data, truncation_ignore)
+    coco = coco_evaluate(gt, coco_detections(preds, data.image_ids))
+    coco_all = coco_evaluate(data.coco, coco_detections(preds, data.image_ids))
+    cm = confusion(data, preds, threshold, truncation_ignore)
+    cm_all = confusion(data, preds, threshold, None)
     total = int(cm.sum())
     correct = int(np.trace(cm[1:, 1:]))
     objects = int(cm[1:].sum())
@@ -228,9 +309,13 @@ def evaluate_detector(
     }
     if distractor_data is not None:
         dpreds, _ = run_detector(detector, distractor_data.images)
-        fp = false_positives(distractor_data, dpreds, threshold)
+        fp = false_positives(distractor_data, dpreds, threshold, truncation_ignore)
+        fp_all = false_positives(distractor_data, dpreds, threshold, None)
         res["distractor_images"] = len(distractor_data)
         res["false_positives_per_image"] = round(fp / max(len(distractor_data), 1), 4)
+        res["false_positives_per_image_all_objects"] = round(
+            fp_all / max(len(distractor_data), 1), 4
+        )
     res |= {
         "model": detector.model_id,
         "score_threshold": threshold,
@@ -239,7 +324,15 @@ def evaluate_detector(
         "objects_correct": correct,
         "object_recall": round(correct / objects, 4) if objects else 0.0,
         "ap": {k: round(v, 4) for k, v in coco["ap"].items()},
-        "false_positives_test_set": false_positives(data, preds, threshold),
+        "false_positives_test_set": false_positives(data, preds, threshold, truncation_ignore),
+        "truncation_ignore": truncation_ignore,
+        "ignored_truncated_objects": n_ignored,
+        "classification_accuracy_all_objects": round(
+            float(np.trace(cm_all[1:, 1:]) / max(cm_all.sum(), 1)), 4
+        ),
+        "confusion_matrix_all_objects": cm_all.tolist(),
+        "ap50_all_objects": {k: round(v, 4) for k, v in coco_all["ap50"].items()},
+        "map_all_objects": round(coco_all["map"], 4),
         "inference_ms_p50": round(float(np.median(ms)), 2),
     }
     if out_dir is not None:
@@ -262,6 +355,7 @@ def get_args_parser() -> argparse.ArgumentParser:
     )
     p.add_argument("--model", choices=MODELS, default="faster-rcnn")
     p.add_argument("--weights", default=None, help="checkpoint (default: the shipped one)")
+    add_verifier_arg(p)
     p.add_argument("--n", type=int, default=200, help="test images to generate")
     p.add_argument("--seed", type=int, default=1000, help="sim seed of the test set (fresh!)")
     p.add_argument("--data", type=Path, default=None, help="use DIR/test.json instead")
@@ -272,6 +366,12 @@ def get_args_parser() -> argparse.ArgumentParser:
         help="scenes that all hold distractors (seed S+1), for false positives; 0 = skip",
     )
     p.add_argument("--score-threshold", type=float, default=DEFAULT_SCORE_THRESHOLD)
+    p.add_argument(
+        "--truncation-ignore",
+        type=float,
+        default=TRUNCATION_IGNORE,
+        help="objects cut by the frame more than this are ignore regions; 1 = count all",
+    )
     p.add_argument("--threads", type=int, default=1, help="torch threads")
     p.add_argument("--out", type=Path, default=Path("out/detector/eval"), help="figures here")
     p.add_argument("--json", action="store_true", help="print only the JSON object")
@@ -288,7 +388,9 @@ def main(argv: list[str] | None = None) -> int:
         torch.set_num_threads(args.threads)
     from grasp_detector.engine import load_split
 
-    detector = make_detector(args.model, args.weights, args.score_threshold)
+    detector = make_detector(
+        args.model, args.weights, args.score_threshold, verifier_choice(args.verifier)
+    )
     with tempfile.TemporaryDirectory(prefix="grasp-det-eval-") as tmp:
         if args.data is not None:
             data = load_split(args.data, "test")
@@ -299,7 +401,13 @@ def main(argv: list[str] | None = None) -> int:
             droot = generate(args.distractor_n, args.seed + 1, Path(tmp) / "distractors", 1.0)
             distractors = load_split(droot, "test")
         res = evaluate_detector(
-            detector, data, distractors, args.score_threshold, args.out, args.model
+            detector,
+            data,
+            distractors,
+            args.score_threshold,
+            args.out,
+            args.model,
+            None if args.truncation_ignore >= 1 else args.truncation_ignore,
         )
     res["seed"] = None if args.data is not None else args.seed
     res["data"] = str(args.data) if args.data is not None else f"sim seed {args.seed}"

@@ -8,7 +8,12 @@ import logging
 from grasp_bus.config import add_zenoh_args, config_from_args
 from grasp_bus.logs import setup_logging
 from grasp_bus.server import serve_until_signal
-from grasp_detector.detect import DEFAULT_SCORE_THRESHOLD, MODELS
+from grasp_detector.detect import (
+    DEFAULT_SCORE_THRESHOLD,
+    MODELS,
+    add_verifier_arg,
+    verifier_choice,
+)
 
 log = logging.getLogger("grasp-detector")
 
@@ -28,6 +33,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument(
         "--weights", default=None, help="Faster R-CNN checkpoint (default: the shipped one)"
     )
+    add_verifier_arg(p)
     p.add_argument(
         "--stream",
         action=argparse.BooleanOptionalAction,
@@ -77,7 +83,9 @@ def main(argv: list[str] | None = None) -> int:
 
         errors = (CheckpointError, ValueError)
     try:
-        detector = make_detector(args.model, args.weights, args.score_threshold)
+        detector = make_detector(
+            args.model, args.weights, args.score_threshold, verifier_choice(args.verifier)
+        )
     except errors as err:
         log.error("cannot start: %s", err)
         return 1

@@ -31,6 +31,33 @@ CATEGORIES = [
     {"id": i + 1, "name": n, "supercategory": "object"} for i, n in enumerate(OBJECT_CLASSES)
 ]
 MIN_VISIBLE_PIXELS = 25  # smaller slivers are not annotated (nor expected to be detected)
+WIDE_ZOOM = 2  # the truncation render sees twice the frame's field of view
+
+
+def truncations(
+    world: World, renderer: FrameRenderer, names: list[str], size: int
+) -> dict[str, float]:
+    """Fraction of each named object that lies outside the frame (0 = fully in view).
+
+    From a segmentation render with twice the field of view (render_segmentation_wide): the
+    frame is its central half. Occlusion by other objects is the same in both, so the ratio
+    measures only the cut by the image border. An object seen only in the frame (tiny in the
+    wide render) gets 0.
+    """
+    seg = renderer.render_segmentation_wide(world, WIDE_ZOOM)
+    masks = object_masks(world, seg)
+    lo = (size - size // WIDE_ZOOM) // 2
+    hi = lo + size // WIDE_ZOOM
+    out = {}
+    for n in names:
+        m = masks.get(n)
+        total = int(m.sum()) if m is not None else 0
+        if total == 0:
+            out[n] = 0.0
+            continue
+        inside = int(m[lo:hi, lo:hi].sum())
+        out[n] = round(1.0 - inside / total, 4)
+    return out
 
 
 def scene_seed(seed: int, index: int) -> int:
@@ -79,11 +106,26 @@ def _coco(images: list[dict], anns: list[dict], seed: int, split: str) -> dict:
 
 
 def make_detection(
-    n: int, test: int, seed: int, out: Path, distractor_p: float = 0.3, progress: bool = True
+    n: int,
+    test: int,
+    seed: int,
+    out: Path,
+    distractor_p: float = 0.3,
+    progress: bool = True,
+    max_distractors: int = 2,
 ) -> dict:
-    """Write ``n`` images with COCO annotations; the last ``test`` form test.json."""
+    """Write ``n`` images with COCO annotations; the last ``test`` form test.json.
+
+    Each annotation also carries ``truncation`` (the fraction of the object outside the
+    frame, see truncations()); each image record carries ``unknown_boxes``, the visible boxes
+    of its unknown distractor objects (hard negatives for training, false-positive bait).
+    """
     if not 0 <= test <= n:
         raise ValueError(f"--test must be in 0..{n}, got {test}")
+    from grasp_sim.world import DISTRACTORS
+
+    if not 1 <= max_distractors <= len(DISTRACTORS):
+        raise ValueError(f"--max-distractors must be in 1..{len(DISTRACTORS)}")
     (out / "images").mkdir(parents=True, exist_ok=True)
     world = World()
     world.reset(0)
@@ -99,13 +141,22 @@ def make_detection(
         present = [c for c in OBJECT_CLASSES if rng.random() < 0.85] or [
             str(rng.choice(OBJECT_CLASSES))
         ]
-        distractors = int(rng.integers(1, 3)) if rng.random() < distractor_p else 0
+        distractors = (
+            int(rng.integers(1, max_distractors + 1)) if rng.random() < distractor_p else 0
+        )
         world.reset(s, objects=present, distractors=distractors)
         rgb, seg = render_view(world, renderer, camera_pose(world, kin, rng, (0.22, 0.40), 0.04))
         name = f"images/{i:05d}.png"
         cv2.imwrite(str(out / name), cv2.cvtColor(rgb, cv2.COLOR_RGB2BGR))
         split = "test" if i >= n - test else "train"
         imgs, anns = splits[split]
+        masks = object_masks(world, seg)
+        unknown = [
+            list(mask_box(m))
+            for name, m in masks.items()
+            if name not in cat_id and m.sum() >= MIN_VISIBLE_PIXELS
+        ]
+        trunc = truncations(world, renderer, [o for o in masks if o in cat_id], rgb.shape[0])
         imgs.append(
             {
                 "id": i,
@@ -115,9 +166,10 @@ def make_detection(
                 "scene_seed": s,
                 "gripper": world.gripper,
                 "distractors": distractors,
+                "unknown_boxes": unknown,
             }
         )
-        for obj, mask in object_masks(world, seg).items():
+        for obj, mask in masks.items():
             area = int(mask.sum())
             if obj not in cat_id or area < MIN_VISIBLE_PIXELS:
                 continue
@@ -131,6 +183,7 @@ def make_detection(
                     "bbox": [x1, y1, x2 - x1, y2 - y1],
                     "area": float(area),
                     "iscrowd": 0,
+                    "truncation": trunc[obj],
                 }
             )
     renderer.close()
@@ -234,6 +287,12 @@ def main(argv: list[str] | None = None) -> int:
         default=0.3,
         help="detection: fraction of scenes with unknown distractor objects",
     )
+    p.add_argument(
+        "--max-distractors",
+        type=int,
+        default=2,
+        help="detection: at most this many distractors in a scene that has them (1..5)",
+    )
     p.add_argument("--no-progress", action="store_true")
     args = p.parse_args(argv)
     os.environ.setdefault("MUJOCO_GL", "egl")
@@ -246,6 +305,7 @@ def main(argv: list[str] | None = None) -> int:
                 args.out,
                 args.distractor_p,
                 progress=not args.no_progress,
+                max_distractors=args.max_distractors,
             )
         else:
             summary = make_angle(

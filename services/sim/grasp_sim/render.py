@@ -58,6 +58,23 @@ class FrameRenderer:
         ids[seg[..., 1] != int(mujoco.mjtObj.mjOBJ_GEOM)] = -1
         return ids
 
+    def render_segmentation_wide(self, world: World, zoom_out: int = 2) -> np.ndarray:
+        """Segmentation of the current state from the same camera with ``zoom_out`` x the view.
+
+        The focal length is divided by ``zoom_out``, so the real frame is the central
+        1/zoom_out of this image: comparing an object's pixels inside that region with all of
+        its pixels gives how much of it the frame cuts off (truncation, as KITTI defines it).
+        """
+        m = self._models[world.gripper]
+        cam = m.camera(CAMERA).id
+        fovy = float(m.cam_fovy[cam])
+        m.cam_fovy[cam] = float(np.degrees(2 * np.arctan(zoom_out * np.tan(np.radians(fovy) / 2))))
+        try:
+            self._seg_renderer(world.gripper).update_scene(world.data, camera=CAMERA)
+            return self.render_segmentation(world.gripper)
+        finally:
+            m.cam_fovy[cam] = fovy
+
     def close(self) -> None:
         """Free the GL contexts."""
         for r in [*self._rgb.values(), *self._seg.values()]:

@@ -32,6 +32,24 @@ def test_detection_dataset_is_valid_coco(tmp_path):
     assert img.shape == (224, 224, 3)
 
 
+def test_detection_records_truncation_and_unknown_boxes(tmp_path):
+    """Objects inside the frame have truncation 0; ones the border cuts get the cut fraction."""
+    make_detection(40, 0, seed=7, out=tmp_path, progress=False, distractor_p=1.0)
+    train = json.loads((tmp_path / "train.json").read_text())
+    inside, cut = [], []
+    for a in train["annotations"]:
+        x, y, w, h = a["bbox"]
+        on_border = x <= 0 or y <= 0 or x + w >= 224 or y + h >= 224
+        (cut if on_border else inside).append(a["truncation"])
+    assert inside and max(inside) < 0.02  # well inside: nothing outside the frame
+    assert cut and max(cut) > 0.5 and np.mean(cut) > 0.1  # border objects lose a share
+    assert all(0.0 <= t <= 1.0 for t in inside + cut)
+    unknown = [b for im in train["images"] for b in im["unknown_boxes"]]
+    assert len(unknown) >= 40  # every scene holds one or two distractors, most are in view
+    for x1, y1, x2, y2 in unknown:
+        assert 0 <= x1 < x2 <= 224 and 0 <= y1 < y2 <= 224
+
+
 def test_detection_dataset_is_reproducible(tmp_path):
     a, b = tmp_path / "a", tmp_path / "b"
     make_detection(3, 1, seed=9, out=a, progress=False)

@@ -1,0 +1,90 @@
+"""The crop verifier: crop geometry, training on sim data, checkpoints, rescoring."""
+
+import numpy as np
+import pytest
+import torch
+
+from grasp_detector.model import CheckpointError
+from grasp_detector.verifier import (
+    CROP,
+    DEFAULT_VERIFIER,
+    LABELS,
+    VerifierNet,
+    crop_boxes,
+    load_verifier,
+    rescore,
+    sample_image,
+    save_verifier,
+)
+
+
+def test_crop_is_centred_and_black_beyond_the_frame():
+    img = np.full((224, 224, 3), 200, np.uint8)
+    img[100:124, 100:124] = (255, 0, 0)
+    (c,) = crop_boxes(img, np.array([[100, 100, 124, 124]]))
+    assert c.shape == (CROP, CROP, 3)
+    mid = CROP // 2
+    assert tuple(c[mid, mid]) == (255, 0, 0) and tuple(c[1, 1]) == (200, 200, 200)
+    (edge,) = crop_boxes(img, np.array([[0, 0, 20, 20]]))  # centred on the corner
+    assert edge[0, 0].sum() == 0 and edge[-1, -1].sum() > 0
+
+
+def test_training_samples_skip_truncated_objects_and_label_unknowns():
+    rng = np.random.default_rng(0)
+    img = np.zeros((224, 224, 3), np.uint8)
+    boxes = np.array([[50, 50, 80, 80], [0, 0, 10, 30]], np.float32)
+    crops, labels = sample_image(
+        img, boxes, np.array([1, 2]), np.array([0.0, 0.9]), np.array([[150, 150, 180, 180.0]]), rng
+    )
+    assert len(crops) == len(labels)
+    assert 1 in labels and 2 not in labels  # the 90 %-cut parallelepiped is left out
+    assert (labels == LABELS.index("unknown")).sum() == 1
+    assert (labels == 0).sum() >= 2  # background boxes
+
+
+def test_checkpoint_round_trip_and_bad_files(tmp_path):
+    net = VerifierNet((8, 16, 16))
+    path = tmp_path / "v.pt"
+    model_id = save_verifier(net, path, {"widths": [8, 16, 16]})
+    v = load_verifier(path)
+    assert v.model_id == model_id and model_id.startswith("verifier-")
+    x = torch.rand(2, 3, CROP, CROP)
+    net.eval()
+    assert torch.allclose(v.net(x), net(x))
+    with pytest.raises(CheckpointError, match="does not exist"):
+        load_verifier(tmp_path / "missing.pt")
+    (tmp_path / "junk.pt").write_bytes(b"not a checkpoint")
+    with pytest.raises(CheckpointError, match="cannot read"):
+        load_verifier(tmp_path / "junk.pt")
+    torch.save({"format": "something else"}, tmp_path / "other.pt")
+    with pytest.raises(CheckpointError, match="not a grasp-detector verifier"):
+        load_verifier(tmp_path / "other.pt")
+
+
+def test_rescore_relabels_and_merges_duplicates(tmp_path):
+    net = VerifierNet((8, 16, 16))
+    with torch.no_grad():  # a net that always says "toroid": logits from the bias only
+        net.head[-1].weight.zero_()
+        net.head[-1].bias.copy_(torch.tensor([0.0, 0.0, 0.0, 5.0, 0.0]))
+    save_verifier(net, tmp_path / "v.pt", {"widths": [8, 16, 16]})
+    v = load_verifier(tmp_path / "v.pt")
+    raw = {
+        "boxes": np.array([[10, 10, 40, 40], [11, 10, 41, 40], [100, 100, 130, 130]], np.float32),
+        "labels": np.array([1, 2, 1]),
+        "scores": np.array([0.9, 0.3, 0.8], np.float32),
+    }
+    out = rescore(np.zeros((224, 224, 3), np.uint8), raw, v)
+    assert list(out["labels"]) == [3, 3]  # the duplicate box on the first object is merged
+    assert np.all(out["scores"] > 0.9)
+    empty = rescore(np.zeros((224, 224, 3), np.uint8), {"boxes": np.zeros((0, 4))}, v)
+    assert len(empty["labels"]) == 0
+
+
+@pytest.mark.skipif(not DEFAULT_VERIFIER.is_file(), reason="no shipped verifier")
+def test_shipped_verifier_is_small_and_documented():
+    from grasp_detector.model import WEIGHTS_DIR
+
+    assert DEFAULT_VERIFIER.stat().st_size < 20e6
+    v = load_verifier(DEFAULT_VERIFIER)
+    assert v.meta["train_minutes"] > 0 and v.meta["data"]
+    assert v.model_id in (WEIGHTS_DIR / "MODEL_CARD.md").read_text()
