@@ -82,6 +82,20 @@ def get_args_parser() -> argparse.ArgumentParser:
     p.add_argument("--export", type=Path, default=None, help="copy final.pt (and card) here")
     p.add_argument("--resume", type=Path, default=None, help="continue from a last.pt")
     p.add_argument("--limit", type=int, default=None, help="train on the first N images (smoke)")
+    p.add_argument(
+        "--verifier-minutes",
+        type=float,
+        default=0.0,
+        help="then train the crop verifier (grasp_detector.verifier) this long; 0 = skip",
+    )
+    p.add_argument(
+        "--verifier-data",
+        type=Path,
+        action="append",
+        default=None,
+        help="datasets with unknown_boxes and truncation for the verifier (repeatable)",
+    )
+    p.add_argument("--verifier-val", type=Path, default=None, help="its validation dataset")
     p.add_argument("--no-progress", action="store_true")
     return p
 
@@ -294,8 +308,30 @@ def main(argv: list[str] | None = None) -> int:
         shutil.copyfile(args.out / "MODEL_CARD.md", args.export.parent / "MODEL_CARD.md")
     summary = {k: card[k] for k in ("model_id", "epochs_run", "steps", "train_minutes", "val")}
     summary["checkpoint"] = str(args.export or args.out / "final.pt")
+    if args.verifier_minutes > 0:
+        summary["verifier"] = train_verifier(args)
     print(json.dumps(summary))
     return 0
+
+
+def train_verifier(args: argparse.Namespace) -> dict:
+    """The second stage, in the same command: grasp_detector.verifier on its own datasets."""
+    from grasp_detector import verifier
+
+    if not args.verifier_data or args.verifier_val is None:
+        raise SystemExit("--verifier-minutes needs --verifier-data DIR and --verifier-val DIR")
+    vargs = ["train", "--minutes", str(args.verifier_minutes), "--val", str(args.verifier_val)]
+    for d in args.verifier_data:
+        vargs += ["--data", str(d)]
+    vargs += ["--threads", str(args.threads), "--seed", str(args.seed)]
+    vargs += ["--out", str(args.out / "verifier.pt")]
+    if args.no_progress:
+        vargs.append("--no-progress")
+    res = verifier.train(verifier.get_args_parser().parse_args(vargs))
+    if args.export:
+        shutil.copyfile(args.out / "verifier.pt", args.export.parent / "verifier.pt")
+        res["path"] = str(args.export.parent / "verifier.pt")
+    return res
 
 
 if __name__ == "__main__":

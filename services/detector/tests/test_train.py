@@ -1,0 +1,34 @@
+"""One command trains both stages: the Faster R-CNN, then the crop verifier (smoke scale)."""
+
+import json
+import os
+
+os.environ.setdefault("MUJOCO_GL", "egl")
+
+
+def test_train_command_makes_detector_and_verifier(tmp_path, capsys):
+    from grasp_detector.detect import make_detector
+    from grasp_detector.train import main
+    from grasp_sim.dataset import make_detection
+
+    data = tmp_path / "data"
+    make_detection(12, 4, seed=3, out=data, progress=False, distractor_p=1.0)
+    export = tmp_path / "pkg" / "detector.pt"
+    rc = main(
+        [
+            "--data", str(data), "--epochs", "1", "--batch-size", "4", "--threads", "1",
+            "--out", str(tmp_path / "run"), "--export", str(export), "--no-progress",
+            "--verifier-minutes", "0.03", "--verifier-data", str(data),
+            "--verifier-val", str(data),
+        ]
+    )  # fmt: skip
+    assert rc == 0
+    summary = json.loads(capsys.readouterr().out.strip().splitlines()[-1])
+    assert summary["verifier"]["model_id"].startswith("verifier-")
+    assert export.is_file() and (export.parent / "verifier.pt").is_file()
+    assert (export.parent / "MODEL_CARD.md").is_file()
+    det = make_detector("faster-rcnn", export, verifier=export.parent / "verifier.pt")
+    assert det.model_id == f"{summary['model_id']}+{summary['verifier']['model_id']}"
+    import numpy as np
+
+    assert isinstance(det.detect(np.zeros((224, 224, 3), np.uint8)), list)
