@@ -248,6 +248,10 @@ def build_parser() -> argparse.ArgumentParser:
     b.add_argument("--pick-timeout", type=float, default=120.0)
     b.add_argument("--no-progress", action="store_true")
     b.set_defaults(fn=cmd_bench)
+    for sp in sub.choices.values():  # `grasp pick toroid --json` works as well as `grasp --json`
+        sp.add_argument(
+            "--json", action="store_true", default=argparse.SUPPRESS, help="print JSON only"
+        )
     return p
 
 

@@ -26,3 +26,10 @@ def test_annotate_draws_boxes_and_the_angle():
     assert img.shape == (672, 672, 3)
     assert (img != 128).any(axis=2).sum() > 500  # box, label and axis were drawn
     assert np.array_equal(annotate(rgb, []), np.full((672, 672, 3), 128, np.uint8))
+
+
+def test_json_flag_before_or_after_the_command():
+    p = build_parser()
+    assert p.parse_args(["--json", "status"]).json is True
+    assert p.parse_args(["bench", "pick", "--json"]).json is True
+    assert p.parse_args(["pick", "toroid"]).json is False
