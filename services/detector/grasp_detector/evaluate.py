@@ -233,7 +233,10 @@ def plot_confusion(cm: np.ndarray, path: Path, title: str) -> None:
 def plot_examples(
     panels: list[tuple[np.ndarray, dict, str]], path: Path, threshold: float, title: str
 ) -> None:
-    """The paper's figure 5: images with their detections (class and score) drawn on."""
+    """The paper's figure 5: images with their detections (class and score) drawn on.
+
+    Ignore regions (objects more than half outside the frame) are dashed grey boxes.
+    """
     import matplotlib
 
     matplotlib.use("Agg")
@@ -248,6 +251,10 @@ def plot_examples(
         ax.axis("off")
     for ax, (img, p, caption) in zip(axes.ravel(), panels, strict=False):
         ax.imshow(img)
+        for x1, y1, x2, y2 in p.get("ignored", ()):  # ignore regions: objects mostly cut off
+            ax.add_patch(
+                Rectangle((x1, y1), x2 - x1, y2 - y1, fill=False, ec="#888888", lw=1, ls="--")
+            )
         for box, lab, s in zip(p["boxes"], p["labels"], p["scores"], strict=True):
             if s < threshold:
                 continue
@@ -338,10 +345,26 @@ def evaluate_detector(
     if out_dir is not None:
         out_dir.mkdir(parents=True, exist_ok=True)
         cm_path = out_dir / f"confusion_{name or 'detector'}.png"
-        plot_confusion(cm, cm_path, f"{detector.model_id}: {len(data)} test images")
-        panels = [(data.images[i], preds[i], f"test {data.image_ids[i]}") for i in range(8)]
+        ignored_note = f", {n_ignored} cut-off objects ignored" if n_ignored else ""
+        plot_confusion(cm, cm_path, f"{detector.model_id}\n{len(data)} test images{ignored_note}")
+
+        def ign(d, i: int) -> np.ndarray:
+            return d.boxes[i][ignored(d, i, truncation_ignore)]
+
+        n_test = min(8, len(data))
+        panels = [
+            (data.images[i], preds[i] | {"ignored": ign(data, i)}, f"test {data.image_ids[i]}")
+            for i in range(n_test)
+        ]
         if distractor_data is not None:
-            panels += [(distractor_data.images[i], dpreds[i], f"distractors {i}") for i in range(4)]
+            panels += [
+                (
+                    distractor_data.images[i],
+                    dpreds[i] | {"ignored": ign(distractor_data, i)},
+                    f"distractors {i}",
+                )
+                for i in range(min(4, len(distractor_data)))
+            ]
         ex_path = out_dir / f"examples_{name or 'detector'}.png"
         plot_examples(panels, ex_path, threshold, f"{detector.model_id} (score >= {threshold})")
         res["figures"] = [str(cm_path), str(ex_path)]
