@@ -9,7 +9,6 @@ stack, sends 50x50 crops of a synthetic box one query at a time and prints one J
 from __future__ import annotations
 
 import argparse
-import json
 import tempfile
 import time
 
@@ -22,6 +21,7 @@ from grasp_bus.client import call, call_retry
 from grasp_bus.config import make_config
 from grasp_bus.crops import CROP_SIZE, binarize
 from grasp_bus.messages import AngleReply, AngleRequest, Image
+from grasp_bus.report import print_report
 from grasp_bus.testing import Proc, start_router, start_service
 
 
@@ -118,11 +118,7 @@ def main(argv: list[str] | None = None) -> int:
         for proc in reversed(started):
             proc.stop()
     out["inference"] = [inference_time(t) for t in ("dihedral", "none")]
-    if args.json:
-        print(json.dumps(out))
-    else:
-        for k, v in out.items():
-            print(f"{k}: {v}")
+    print_report(out, args.json)
     return 0
 
 

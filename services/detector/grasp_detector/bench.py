@@ -14,7 +14,6 @@ stream as it is. Stream latency is frame stamp -> detections received.
 from __future__ import annotations
 
 import argparse
-import json
 import socket
 import tempfile
 import threading
@@ -27,8 +26,9 @@ from grasp_bus import keys
 from grasp_bus.client import alive_instances, call_retry
 from grasp_bus.config import DEFAULT_ENDPOINT, make_config
 from grasp_bus.messages import CaptureRequest, DetectReply, DetectRequest, Frame, decode, encode
+from grasp_bus.report import print_report
 from grasp_bus.testing import Proc, start_router, start_service
-from grasp_detector.detect import add_verifier_arg, verifier_choice
+from grasp_detector.detect import add_verifier_arg
 
 
 def _router_up(endpoint: str) -> bool:
@@ -208,7 +208,7 @@ def main(argv: list[str] | None = None) -> int:
                 names.append("sim (captured frames, then stopped)")
             images = [f.image.to_array().copy() for f in frames]
             out["in_process"] = in_process(
-                args.model, args.weights, images, args.iterations, verifier_choice(args.verifier)
+                args.model, args.weights, images, args.iterations, args.verifier
             )
             if not alive_instances(s, "detector"):
                 extra = ["--model", args.model, "--threads", str(args.detector_threads)]
@@ -225,11 +225,7 @@ def main(argv: list[str] | None = None) -> int:
     finally:
         for _, proc in reversed(started):
             proc.stop()
-    if args.json:
-        print(json.dumps(out))
-    else:
-        for k, v in out.items():
-            print(f"{k}: {v}")
+    print_report(out, args.json)
     return 0
 
 

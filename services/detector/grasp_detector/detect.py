@@ -7,6 +7,7 @@ R-CNN (faster_rcnn) and the classic OpenCV pipeline (grasp_detector.classic).
 
 from __future__ import annotations
 
+import argparse
 import threading
 from pathlib import Path
 from typing import Protocol
@@ -51,12 +52,12 @@ class FasterRCNNDetector:
         self.classes = CLASSES
         loaded = load_checkpoint(weights)
         self.model = fuse_for_inference(loaded.model)
-        self.detector_id = loaded.model_id
         self.verifier = None
         if verifier is not None:
-            from grasp_detector.verifier import load_verifier
+            from grasp_detector.verifier import load_verifier, rescore
 
             self.verifier = load_verifier(verifier)
+            self._rescore = rescore
         self.model_id = (
             loaded.model_id
             if self.verifier is None
@@ -76,9 +77,7 @@ class FasterRCNNDetector:
         with self._lock, self._torch.inference_mode():
             out = {k: v.numpy() for k, v in self.model([x])[0].items()}
             if self.verifier is not None:
-                from grasp_detector.verifier import rescore
-
-                out = rescore(rgb, out, self.verifier)
+                out = self._rescore(rgb, out, self.verifier)
         return out
 
     def detect(self, rgb: np.ndarray, score_threshold: float | None = None) -> list[Detection]:
@@ -104,16 +103,18 @@ def make_detector(
 ) -> Detector:
     """Build the detector ``model`` names ('faster-rcnn' or 'classic').
 
-    ``verifier``: a verifier checkpoint, "default" (the shipped one if it exists, and only
-    with the shipped detector weights) or None (the Faster R-CNN alone).
+    ``verifier``: a verifier checkpoint, "default" (the shipped one, with the shipped
+    detector weights; none with other weights) or None / "none" (the Faster R-CNN alone).
     """
     if model == "faster-rcnn":
         from grasp_detector.model import DEFAULT_WEIGHTS
         from grasp_detector.verifier import DEFAULT_VERIFIER
 
-        if verifier == "default":
+        if str(verifier).lower() == "none":
+            verifier = None
+        elif verifier == "default":
             shipped = weights is None or Path(weights).resolve() == DEFAULT_WEIGHTS.resolve()
-            verifier = DEFAULT_VERIFIER if shipped and DEFAULT_VERIFIER.is_file() else None
+            verifier = DEFAULT_VERIFIER if shipped else None
         return FasterRCNNDetector(weights or DEFAULT_WEIGHTS, score_threshold, verifier)
     if model == "classic":
         from grasp_detector.classic import ClassicDetector
@@ -122,7 +123,7 @@ def make_detector(
     raise ValueError(f"unknown model {model!r} (known: {', '.join(MODELS)})")
 
 
-def add_verifier_arg(p) -> None:
+def add_verifier_arg(p: argparse.ArgumentParser) -> None:
     """``--verifier PATH|default|none``, the same on the service, evaluate and bench."""
     p.add_argument(
         "--verifier",
@@ -130,8 +131,3 @@ def add_verifier_arg(p) -> None:
         help="crop verifier checkpoint; 'default' = the shipped one (with the shipped "
         "detector weights), 'none' = the Faster R-CNN alone",
     )
-
-
-def verifier_choice(value: str) -> str | None:
-    """The make_detector argument for a --verifier value."""
-    return None if value.lower() == "none" else value

@@ -24,7 +24,6 @@ false positive, however little of it is in view.
 from __future__ import annotations
 
 import argparse
-import json
 import logging
 import os
 import tempfile
@@ -33,13 +32,13 @@ from pathlib import Path
 
 import numpy as np
 
+from grasp_bus.report import print_report
 from grasp_detector.detect import (
     DEFAULT_SCORE_THRESHOLD,
     MODELS,
     Detector,
     add_verifier_arg,
     make_detector,
-    verifier_choice,
 )
 
 log = logging.getLogger("grasp-detector.evaluate")
@@ -49,16 +48,26 @@ LABELS = ("background", *CLASSES)
 TRUNCATION_IGNORE = 0.5  # objects more than half outside the frame are ignore regions
 
 
-def iou(a: np.ndarray, b: np.ndarray) -> np.ndarray:
-    """IoU matrix of boxes a (N, 4) and b (M, 4), x1 y1 x2 y2."""
+def _overlaps(a: np.ndarray, b: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Intersection matrix of boxes a (N, 4) and b (M, 4), x1 y1 x2 y2, and both areas."""
     a = np.asarray(a, float).reshape(-1, 4)
     b = np.asarray(b, float).reshape(-1, 4)
     lt = np.maximum(a[:, None, :2], b[None, :, :2])
     rb = np.minimum(a[:, None, 2:], b[None, :, 2:])
     inter = np.prod(np.clip(rb - lt, 0, None), axis=2)
-    area_a = np.prod(a[:, 2:] - a[:, :2], axis=1)
-    area_b = np.prod(b[:, 2:] - b[:, :2], axis=1)
+    return inter, np.prod(a[:, 2:] - a[:, :2], axis=1), np.prod(b[:, 2:] - b[:, :2], axis=1)
+
+
+def iou(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """IoU matrix of boxes a (N, 4) and b (M, 4), x1 y1 x2 y2."""
+    inter, area_a, area_b = _overlaps(a, b)
     return inter / np.maximum(area_a[:, None] + area_b[None, :] - inter, 1e-9)
+
+
+def ioa(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """Share of each box of a inside each box of b (COCO's overlap with a crowd region)."""
+    inter, area_a, _ = _overlaps(a, b)
+    return inter / np.maximum(area_a[:, None], 1e-9)
 
 
 def match(
@@ -119,12 +128,8 @@ def match_ignoring(
     ugt = [int(keep[g]) for g in ugt]
     ign = np.asarray(gt_boxes).reshape(-1, 4)[ignore]
     if len(ign) and udet:
-        b = np.asarray(boxes).reshape(-1, 4)[udet]
-        lt = np.maximum(b[:, None, :2], ign[None, :, :2])
-        rb = np.minimum(b[:, None, 2:], ign[None, :, 2:])
-        inter = np.prod(np.clip(rb - lt, 0, None), axis=2)
-        ioa = inter / np.maximum(np.prod(b[:, 2:] - b[:, :2], axis=1)[:, None], 1e-9)
-        udet = [d for d, r in zip(udet, ioa, strict=True) if r.max() < 0.5]
+        inside = ioa(np.asarray(boxes).reshape(-1, 4)[udet], ign).max(axis=1)
+        udet = [d for d, r in zip(udet, inside, strict=True) if r < 0.5]
     return pairs, ugt, udet
 
 
@@ -299,8 +304,9 @@ def evaluate_detector(
 
     preds, ms = run_detector(detector, data.images)
     gt, n_ignored = coco_with_ignore(data, truncation_ignore)
-    coco = coco_evaluate(gt, coco_detections(preds, data.image_ids))
-    coco_all = coco_evaluate(data.coco, coco_detections(preds, data.image_ids))
+    results = coco_detections(preds, data.image_ids)
+    coco = coco_evaluate(gt, results)
+    coco_all = coco_evaluate(data.coco, results)
     cm = confusion(data, preds, threshold, truncation_ignore)
     cm_all = confusion(data, preds, threshold, None)
     total = int(cm.sum())
@@ -411,9 +417,7 @@ def main(argv: list[str] | None = None) -> int:
         torch.set_num_threads(args.threads)
     from grasp_detector.engine import load_split
 
-    detector = make_detector(
-        args.model, args.weights, args.score_threshold, verifier_choice(args.verifier)
-    )
+    detector = make_detector(args.model, args.weights, args.score_threshold, args.verifier)
     with tempfile.TemporaryDirectory(prefix="grasp-det-eval-") as tmp:
         if args.data is not None:
             data = load_split(args.data, "test")
@@ -434,11 +438,7 @@ def main(argv: list[str] | None = None) -> int:
         )
     res["seed"] = None if args.data is not None else args.seed
     res["data"] = str(args.data) if args.data is not None else f"sim seed {args.seed}"
-    if args.json:
-        print(json.dumps(res))
-    else:
-        for k, v in res.items():
-            print(f"{k}: {v}")
+    print_report(res, args.json)
     return 0
 
 

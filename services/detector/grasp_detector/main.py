@@ -12,7 +12,6 @@ from grasp_detector.detect import (
     DEFAULT_SCORE_THRESHOLD,
     MODELS,
     add_verifier_arg,
-    verifier_choice,
 )
 
 log = logging.getLogger("grasp-detector")
@@ -83,9 +82,7 @@ def main(argv: list[str] | None = None) -> int:
 
         errors = (CheckpointError, ValueError)
     try:
-        detector = make_detector(
-            args.model, args.weights, args.score_threshold, verifier_choice(args.verifier)
-        )
+        detector = make_detector(args.model, args.weights, args.score_threshold, args.verifier)
     except errors as err:
         log.error("cannot start: %s", err)
         return 1

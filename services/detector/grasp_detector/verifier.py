@@ -36,8 +36,10 @@ import numpy as np
 import torch
 from torch import nn
 from torch.nn import functional as F
+from torchvision.ops import nms
 from tqdm import tqdm
 
+from grasp_detector.evaluate import iou
 from grasp_detector.model import CLASSES, WEIGHTS_DIR
 
 log = logging.getLogger("grasp-detector.verifier")
@@ -147,8 +149,6 @@ def rescore(
     IoU >= ``nms_iou`` are dropped, since the detector may have boxed one object once per
     class.
     """
-    from torchvision.ops import nms
-
     boxes = np.asarray(out["boxes"], np.float32).reshape(-1, 4)
     if len(boxes) == 0:
         return {
@@ -203,12 +203,6 @@ def load_verifier(path: str | Path) -> Verifier:
 # --- training -----------------------------------------------------------------------------
 
 
-def _iou(a: np.ndarray, b: np.ndarray) -> np.ndarray:
-    from grasp_detector.evaluate import iou
-
-    return iou(a, b)
-
-
 def _jitter(box: np.ndarray, rng: np.random.Generator, shift: float, scale: float) -> np.ndarray:
     w, h = max(box[2] - box[0], 1.0), max(box[3] - box[1], 1.0)
     cx = (box[0] + box[2]) / 2 + rng.normal(0, shift) * w
@@ -241,7 +235,7 @@ def sample_image(
         out_labels.append(UNKNOWN)
     for b in objects[rng.permutation(len(objects))[:1]]:  # a badly placed box on an object
         j = _jitter(b, rng, 0.45, 0.35)
-        if _iou(j[None], objects).max() < 0.3:
+        if iou(j[None], objects).max() < 0.3:
             out_boxes.append(j)
             out_labels.append(0)
     tries = 0
@@ -252,7 +246,7 @@ def sample_image(
         b = np.array([c[0] - s / 2, c[1] - s / 2, c[0] + s / 2, c[1] + s / 2], np.float32)
         ar = math.exp(rng.normal(0, 0.3))
         b[[0, 2]] = c[0] + (b[[0, 2]] - c[0]) * ar
-        if len(objects) and _iou(b[None], objects).max() >= 0.3:
+        if len(objects) and iou(b[None], objects).max() >= 0.3:
             continue
         out_boxes.append(b)
         out_labels.append(0)

@@ -7,8 +7,6 @@ from grasp_detector.detect import FasterRCNNDetector
 from grasp_detector.evaluate import iou
 from grasp_detector.model import DEFAULT_WEIGHTS, WEIGHTS_DIR
 
-pytestmark = pytest.mark.skipif(not DEFAULT_WEIGHTS.is_file(), reason="no shipped checkpoint")
-
 
 @pytest.fixture(scope="module")
 def detector():

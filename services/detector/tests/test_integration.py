@@ -18,9 +18,7 @@ from grasp_bus.messages import (
     decode,
 )
 from grasp_bus.testing import start_service
-from grasp_detector.model import DEFAULT_WEIGHTS
 
-pytestmark = pytest.mark.skipif(not DEFAULT_WEIGHTS.is_file(), reason="no shipped checkpoint")
 OBJECTS = ["cylinder", "parallelepiped", "toroid"]
 
 

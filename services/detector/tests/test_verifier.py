@@ -83,7 +83,6 @@ def test_rescore_relabels_and_merges_duplicates(tmp_path):
     assert len(empty["labels"]) == 0
 
 
-@pytest.mark.skipif(not DEFAULT_VERIFIER.is_file(), reason="no shipped verifier")
 def test_shipped_verifier_is_small_and_documented():
     from grasp_detector.model import WEIGHTS_DIR
 

@@ -15,6 +15,7 @@ import time
 import numpy as np
 
 from grasp_bus.kinematics import Scara
+from grasp_bus.report import print_report
 from grasp_planner.trajectory import Limits, _otg, plan
 
 
@@ -85,7 +86,7 @@ def main(argv: list[str] | None = None) -> int:
             )
         desc = World().description()
     out = run(args.n, args.seed, desc)
-    print(json.dumps(out) if args.json else "\n".join(f"{k}: {v}" for k, v in out.items()))
+    print_report(out, args.json)
     return 0
 
 

@@ -9,7 +9,6 @@ stack, subscribes to the frame stream and prints one JSON object.
 from __future__ import annotations
 
 import argparse
-import json
 import tempfile
 import threading
 import time
@@ -20,6 +19,7 @@ import zenoh
 from grasp_bus import keys
 from grasp_bus.config import make_config
 from grasp_bus.messages import Frame, decode
+from grasp_bus.report import print_report
 from grasp_bus.testing import Proc, start_router, start_service
 
 
@@ -121,11 +121,7 @@ def main(argv: list[str] | None = None) -> int:
             proc.stop()
     if not args.no_physics:
         out["physics"] = physics_speed()
-    if args.json:
-        print(json.dumps(out))
-    else:
-        for k, v in out.items():
-            print(f"{k}: {v}")
+    print_report(out, args.json)
     return 0
 
 

@@ -25,7 +25,7 @@ from tqdm import tqdm
 from grasp_bus.crops import binarize, image_angle_deg, square_crop
 from grasp_bus.kinematics import Scara
 from grasp_sim.render import FrameRenderer, mask_box, object_masks
-from grasp_sim.world import OBJECT_CLASSES, World
+from grasp_sim.world import DISTRACTORS, OBJECT_CLASSES, World
 
 CATEGORIES = [
     {"id": i + 1, "name": n, "supercategory": "object"} for i, n in enumerate(OBJECT_CLASSES)
@@ -122,8 +122,6 @@ def make_detection(
     """
     if not 0 <= test <= n:
         raise ValueError(f"--test must be in 0..{n}, got {test}")
-    from grasp_sim.world import DISTRACTORS
-
     if not 1 <= max_distractors <= len(DISTRACTORS):
         raise ValueError(f"--max-distractors must be in 1..{len(DISTRACTORS)}")
     (out / "images").mkdir(parents=True, exist_ok=True)
