@@ -25,9 +25,21 @@ from grasp_bus.messages import (
     TruthReply,
     decode,
 )
+from grasp_bus.motion import MotionCaller
+from grasp_bus.presence import declare_client_token
 from grasp_bus.testing import start_service
 
 ARM = ["shoulder", "elbow", "lift", "wrist"]
+
+
+@pytest.fixture
+def mover(session):
+    """Leased motions as the planner sends them, owned by this test's token."""
+    token, owner = declare_client_token(session, "operator")
+    m = MotionCaller(session, owner)
+    yield m
+    m.close()
+    token.undeclare()
 
 
 @pytest.fixture(scope="module")
@@ -102,24 +114,20 @@ def _small_move(session, d_shoulder=0.15):
     return q0, q1, ExecuteRequest(points=pts.tolist(), dt=desc.control_dt)
 
 
-def test_execute_tracks_a_small_trajectory(sim, session):
+def test_execute_tracks_a_small_trajectory(sim, session, mover):
     call_retry(session, keys.SIM_RESET, ResetRequest(seed=5), SceneReply, timeout=10)
     _, q1, req = _small_move(session)
-    rep = call(session, keys.SIM_EXECUTE, req, ExecuteReply, timeout=20)
+    rep = mover.execute(req, 20)
     assert rep.samples == len(req.points)
     assert np.allclose(rep.final_q, q1, atol=2e-3)
     assert max(rep.max_tracking_error) < 0.05
     assert np.allclose(capture(session).arm_q, q1, atol=2e-3)
 
 
-def test_gripper_open_close(sim, session):
+def test_gripper_open_close(sim, session, mover):
     call_retry(session, keys.SIM_RESET, ResetRequest(seed=6, gripper="two"), SceneReply, timeout=10)
-    closed = call(
-        session, keys.SIM_GRIPPER, GripperRequest(command="close"), GripperReply, timeout=10
-    )
-    opened = call(
-        session, keys.SIM_GRIPPER, GripperRequest(command="open"), GripperReply, timeout=10
-    )
+    closed = mover.gripper(GripperRequest(command="close"), 10)
+    opened = mover.gripper(GripperRequest(command="open"), 10)
     assert opened.opening > closed.opening + 0.02 and opened.held is None
 
 
@@ -161,7 +169,7 @@ def test_bad_requests_get_clear_errors(sim, session, key, payload, code, text):
     still_serves(session, sim)
 
 
-def test_nan_and_out_of_limit_trajectories_do_not_move_the_arm(sim, session):
+def test_nan_and_out_of_limit_trajectories_do_not_move_the_arm(sim, session, mover):
     call_retry(session, keys.SIM_RESET, ResetRequest(seed=8), SceneReply, timeout=10)
     desc = call_retry(session, keys.SIM_ROBOT, None, RobotDescription)
     q0 = capture(session).arm_q
@@ -172,20 +180,16 @@ def test_nan_and_out_of_limit_trajectories_do_not_move_the_arm(sim, session):
     lift = desc.joints[2]
     far = [[q0[0], q0[1], lift.upper + 0.05, q0[3]]]
     with pytest.raises(BusError, match="joint lift") as e:
-        call(
-            session, keys.SIM_EXECUTE, ExecuteRequest(points=far, dt=desc.control_dt), ExecuteReply
-        )
+        mover.execute(ExecuteRequest(points=far, dt=desc.control_dt), 10)
     assert e.value.code == ErrorCode.OUT_OF_LIMITS
     jump = [list(q0), [q0[0] + 1.0, q0[1], q0[2], q0[3]]]
     with pytest.raises(BusError, match="moves at") as e:
-        call(
-            session, keys.SIM_EXECUTE, ExecuteRequest(points=jump, dt=desc.control_dt), ExecuteReply
-        )
+        mover.execute(ExecuteRequest(points=jump, dt=desc.control_dt), 10)
     assert np.allclose(capture(session).arm_q, q0, atol=1e-6), "a rejected trajectory moved the arm"
     still_serves(session, sim)
 
 
-def test_second_motion_while_busy_is_refused(sim, session):
+def test_second_motion_while_busy_is_refused(sim, session, mover):
     call_retry(session, keys.SIM_RESET, ResetRequest(seed=9), SceneReply, timeout=10)
     _, _, req = _small_move(session, 0.3)
     req = ExecuteRequest(points=req.points + [req.points[-1]] * 30000, dt=req.dt)  # 5 min of sim
@@ -197,13 +201,13 @@ def test_second_motion_while_busy_is_refused(sim, session):
     results = []
     t = threading.Thread(
         target=lambda: results.append(
-            call(session, keys.SIM_EXECUTE, req, ExecuteReply, timeout=60)
+            mover.execute(req, 60)
         )
     )
     t.start()
     assert busy.wait(20), "the sim never reported busy while executing"
     with pytest.raises(BusError) as e:
-        call(session, keys.SIM_GRIPPER, GripperRequest(command="close"), GripperReply, timeout=10)
+        mover.gripper(GripperRequest(command="close"), 10)
     t.join()
     sub.undeclare()
     assert e.value.code == ErrorCode.BUSY and "arm is executing" in e.value.message

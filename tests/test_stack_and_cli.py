@@ -54,7 +54,7 @@ def test_stack_then_runs_cli_and_leaves_no_process(tmp_path):
     endpoint = f"tcp/127.0.0.1:{free_port()}"
     out = tmp_path / "frame.png"
     cmd = (
-        f"{PY} -m grasp_operator --json status > {tmp_path}/status.json && "
+        f"{PY} -m grasp_operator --json status --need sim > {tmp_path}/status.json && "
         f"{PY} -m grasp_operator reset --seed 4 --gripper three && "
         f"{PY} -m grasp_operator snapshot {out}"
     )
@@ -93,7 +93,7 @@ def test_stack_stops_everything_on_sigterm(tmp_path):
             text = (tmp_path / "stack.log").read_text()
         pids = [int(p) for p in re.findall(r"started \w+ \(pid (\d+)\)", text)]
         assert len(pids) == 2 and all(_pid_alive(p) for p in pids)
-        r = _grasp("status", endpoint=endpoint)
+        r = _grasp("status", "--need", "sim", endpoint=endpoint)
         assert r.returncode == 0 and "alive" in r.stdout
         proc.send_signal(signal.SIGTERM)
         assert proc.wait(timeout=30) == 0

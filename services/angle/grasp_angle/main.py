@@ -65,7 +65,7 @@ def main(argv: list[str] | None = None) -> int:
         log.info("%s model %s from %s", m.input, m.model_id, m.path)
     estimator = AngleEstimator(models, tta=args.tta)
     return serve_until_signal(
-        config_from_args(args),
+        config_from_args(args, "angle"),
         lambda session: AngleService(session, estimator, workers=args.workers),
         "grasp-angle",
         f"tta {args.tta}, {args.threads} torch thread(s)",

@@ -1,36 +1,170 @@
-"""Calling a service over the bus: one get() with a timeout, one typed reply or a BusError.
+"""Calling a service over the bus: one instance, one typed reply, or a BusError that says why.
 
 A timeout, an error reply and zero replies are all failures, each with a message that says
-which key failed and why, so a caller never mistakes silence for success.
+which service failed and what happened to it, so a caller never mistakes silence for success.
+
+Replicas: a call goes to one instance of the service, chosen from the liveliness tokens
+(``grasp_bus.presence``) round-robin, instances that failed recently last, and addressed by
+its own key (``keys.instance_key``), so no two replicas do the same work. While waiting, the
+caller watches that instance's token: if it vanishes (died, frozen past its lease, cut off)
+the call ends at once instead of at its timeout. Idempotent resources (detect, estimate,
+capture, ...) then retry once on another instance; motions and picks never retry.
 """
 
 from __future__ import annotations
 
+import itertools
+import threading
 import time
+from dataclasses import dataclass
 from typing import TypeVar
 
 import msgspec
 import zenoh
 
+from grasp_bus import keys, limits
 from grasp_bus.errors import BusError, ErrorCode
 from grasp_bus.messages import ErrorReply, decode, encode
+from grasp_bus.presence import presence_of
 
 T = TypeVar("T", bound=msgspec.Struct)
 
 DEFAULT_TIMEOUT = 5.0
+SUSPECT_S = 30.0  # an instance that timed out is tried last for this long
+# Resources a second instance may answer again after the first failed (no side effects).
+IDEMPOTENT = {"detect", "estimate", "capture", "robot", "truth", "health", "stop"}
+_WATCH_PERIOD = 0.05
+
+_suspects: dict[str, float] = {}  # instance id -> monotonic time it last failed
+_rr = itertools.count()
+_lock = threading.Lock()
 
 
-def _error_from_reply(key: str, err: zenoh.ReplyError) -> BusError:
-    raw = err.payload.to_bytes()
+@dataclass
+class _Outcome:
+    ok: bytes | None = None
+    err: bytes | None = None
+    err_text: str = ""
+    why: str = ""  # "timeout" | "zero" | "vanished" when there is no reply
+
+
+def _error_from_reply(key: str, raw: bytes, service: str) -> BusError:
     try:
         reply = decode(raw, ErrorReply)
         who = f"{reply.service} " if reply.service else ""
-        return BusError(reply.code, f"{who}{key}: {reply.message}")
+        return BusError(reply.code, f"{who}{key}: {reply.message}", service=reply.service)
     except BusError:
         text = raw.decode("utf-8", "replace")
         if "timeout" in text.lower():
-            return BusError(ErrorCode.TIMEOUT, f"{key}: no answer in time ({text})")
-        return BusError(ErrorCode.INTERNAL, f"{key}: error reply {text!r}")
+            return BusError(
+                ErrorCode.TIMEOUT, f"{key}: no answer in time ({text})", service=service
+            )
+        return BusError(ErrorCode.INTERNAL, f"{key}: error reply {text!r}", service=service)
+
+
+def _query(
+    session: zenoh.Session, key: str, data: bytes, timeout: float, token: str | None
+) -> _Outcome:
+    """One get(); returns the first reply, or why there was none."""
+    done = threading.Event()
+    out = _Outcome()
+
+    def on_reply(reply: zenoh.Reply) -> None:
+        if done.is_set():
+            return
+        if reply.ok is not None:
+            out.ok = reply.ok.payload.to_bytes()
+        else:
+            out.err = reply.err.payload.to_bytes()
+        done.set()
+
+    cancel = zenoh.CancellationToken()
+    session.get(
+        key,
+        zenoh.handlers.Callback(on_reply, done.set),
+        payload=data,
+        timeout=timeout,
+        consolidation=zenoh.ConsolidationMode.NONE,
+        cancellation_token=cancel,
+    )
+    presence = presence_of(session) if token else None
+    deadline = time.monotonic() + timeout
+    while not done.wait(_WATCH_PERIOD):
+        if presence is not None and not presence.is_alive(token):
+            out.why = "vanished"
+            break
+        if time.monotonic() > deadline + 0.5:  # zenoh's own timeout should have fired
+            out.why = "timeout"
+            break
+    if out.ok is None and out.err is None:
+        cancel.cancel()
+        if not out.why:
+            out.why = "timeout" if time.monotonic() >= deadline - 0.05 else "zero"
+            if out.why == "zero" and presence is not None and not presence.is_alive(token):
+                out.why = "vanished"
+    return out
+
+
+def _order(service: str, instances: list[str]) -> list[str]:
+    """Round-robin over the instances, those that failed recently last."""
+    if not instances:
+        return []
+    now = time.monotonic()
+    with _lock:
+        start = next(_rr) % len(instances)
+        for inst, t in list(_suspects.items()):
+            if now - t > SUSPECT_S:
+                del _suspects[inst]
+        rotated = instances[start:] + instances[:start]
+        return sorted(rotated, key=lambda i: i in _suspects)
+
+
+def mark_suspect(instance: str) -> None:
+    """Try this instance last for a while (it timed out or vanished)."""
+    with _lock:
+        _suspects[instance] = time.monotonic()
+
+
+def lost_router(session: zenoh.Session) -> bool:
+    """Whether this client session has no router now."""
+    try:
+        return not session.info.routers_zid() and not session.info.peers_zid()
+    except zenoh.ZError:
+        return True
+
+
+def _no_reply_error(
+    session: zenoh.Session, service: str, resource: str, inst: str, out: _Outcome, waited: float
+) -> BusError:
+    name = f"grasp-{service}"
+    if lost_router(session):
+        return BusError(
+            ErrorCode.NO_REPLY,
+            f"{name} {resource}: lost the connection to the zenoh router after {waited:.1f} s "
+            "(is the router running and reachable?)",
+            service="router",
+        )
+    who = f"{name} (instance {inst})" if inst else name
+    if out.why == "vanished":
+        return BusError(
+            ErrorCode.NO_REPLY,
+            f"{who} went away during {resource} after {waited:.1f} s: its liveliness token "
+            "vanished (the process died, froze until its lease ran out, or was cut off)",
+            service=name,
+        )
+    if out.why == "timeout":
+        return BusError(
+            ErrorCode.TIMEOUT,
+            f"{who} did not answer {resource} within {waited:.1f} s (hung or overloaded; "
+            "`grasp status` shows hung services)",
+            service=name,
+        )
+    return BusError(
+        ErrorCode.NO_REPLY,
+        f"{who} gave zero replies to {resource} after {waited:.1f} s (it stopped serving, or "
+        "routes are still settling)",
+        service=name,
+    )
 
 
 def call(
@@ -40,24 +174,64 @@ def call(
     reply_type: type[T],
     timeout: float = DEFAULT_TIMEOUT,
     payload: bytes | None = None,
+    retry: bool | None = None,
 ) -> T:
-    """Query ``key`` and return the first reply decoded as ``reply_type``.
+    """Query one instance of the service behind ``key``; return its reply as ``reply_type``.
 
-    ``payload`` overrides the encoded request (tests use it to send garbage).
+    ``payload`` overrides the encoded request (tests use it to send garbage). ``retry``
+    (default: idempotent resources) allows one more try on another instance after a timeout,
+    zero replies or a vanished instance; error replies are never retried.
     """
     data = payload if payload is not None else (encode(request) if request is not None else b"")
-    start = time.monotonic()
-    replies = session.get(key, payload=data, timeout=timeout)
-    for reply in replies:
-        if reply.ok is not None:
-            return decode(reply.ok.payload.to_bytes(), reply_type)
-        raise _error_from_reply(key, reply.err)
-    waited = time.monotonic() - start
-    if waited >= timeout * 0.95:
-        raise BusError(ErrorCode.TIMEOUT, f"{key}: no reply within {timeout:.1f} s")
-    raise BusError(
-        ErrorCode.NO_REPLY, f"{key}: zero replies (no service answers this key; is it running?)"
-    )
+    try:
+        service, version, resource = keys.parse(key)
+    except ValueError:
+        service, version, resource = "", "", ""
+    name = f"grasp-{service}" if service else key
+    limit = limits.request_limit(service, resource)
+    if service and len(data) > limit:
+        raise BusError(
+            ErrorCode.PAYLOAD_TOO_LARGE,
+            f"{key}: a {len(data)}-byte request exceeds the {limit}-byte limit of {resource} "
+            "(not sent)",
+            service=name,
+        )
+    direct = not service or "/@" in key
+    targets: list[tuple[str, str, str | None]] = []  # (key, instance, token to watch)
+    if not direct:
+        presence = presence_of(session)
+        insts = presence.instances(service) or presence.refresh(service)
+        targets = [
+            (keys.instance_key(service, inst, resource, version), inst, keys.alive(service, inst))
+            for inst in _order(service, insts)
+        ]
+    if not targets:
+        targets = [(key, "", None)]
+    if retry is None:
+        retry = resource in IDEMPOTENT
+    tries = targets[: 2 if retry else 1]
+    err: BusError | None = None
+    for qkey, inst, token in tries:
+        start = time.monotonic()
+        out = _query(session, qkey, data, timeout, token)
+        if out.ok is not None:
+            return decode(out.ok, reply_type)
+        if out.err is not None:
+            raise _error_from_reply(key, out.err, name)
+        if inst:
+            mark_suspect(inst)
+        err = _no_reply_error(session, service, resource, inst, out, time.monotonic() - start)
+        if err.service == "router":
+            break
+    nobody = len(targets) == 1 and targets[0][1] == "" and service
+    if err is not None and nobody and err.code == ErrorCode.NO_REPLY and err.service != "router":
+        err = BusError(
+            ErrorCode.NO_REPLY,
+            f"{key}: zero replies: no {name} is on the bus (no liveliness token; is it running?)",
+            service=name,
+        )
+    assert err is not None
+    raise err
 
 
 def call_retry(
@@ -68,21 +242,24 @@ def call_retry(
     timeout: float = DEFAULT_TIMEOUT,
     startup: float = 5.0,
 ) -> T:
-    """Like call(), but retry zero-replies for up to ``startup`` s (routes settling at start)."""
+    """Like call(), but retry while no instance is on the bus, for up to ``startup`` s.
+
+    Only the "nobody serves this key" case is retried (routes settling at start-up); an
+    instance that went away or timed out fails at once.
+    """
     deadline = time.monotonic() + startup
     while True:
         try:
             return call(session, key, request, reply_type, timeout=timeout)
         except BusError as err:
-            if err.code != ErrorCode.NO_REPLY or time.monotonic() > deadline:
+            nobody = err.code == ErrorCode.NO_REPLY and "no liveliness token" in err.message
+            if not nobody or time.monotonic() > deadline:
                 raise
             time.sleep(0.1)
 
 
 def wait_alive(session: zenoh.Session, service: str, timeout: float = 30.0) -> list[str]:
     """Wait until at least one instance of ``service`` holds its liveliness token."""
-    from grasp_bus.keys import alive
-
     deadline = time.monotonic() + timeout
     while True:
         tokens = alive_instances(session, service, timeout=1.0)
@@ -90,14 +267,12 @@ def wait_alive(session: zenoh.Session, service: str, timeout: float = 30.0) -> l
             return tokens
         if time.monotonic() > deadline:
             raise BusError(
-                ErrorCode.TIMEOUT, f"{alive(service)}: no live instance after {timeout:.0f} s"
+                ErrorCode.TIMEOUT, f"{keys.alive(service)}: no live instance after {timeout:.0f} s"
             )
         time.sleep(0.1)
 
 
 def alive_instances(session: zenoh.Session, service: str, timeout: float = 1.0) -> list[str]:
-    """Keys of the live instances of a service (its liveliness tokens)."""
-    from grasp_bus.keys import alive
-
-    replies = session.liveliness().get(alive(service), timeout=timeout)
+    """Keys of the live instances of a service (its liveliness tokens), asked of the router."""
+    replies = session.liveliness().get(keys.alive(service), timeout=timeout)
     return [str(r.ok.key_expr) for r in replies if r.ok is not None]

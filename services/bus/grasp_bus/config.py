@@ -3,6 +3,11 @@
 Flags follow zenoh-python's examples (-m, -e, -l, -c, --cfg). Defaults suit zgrasp: client
 mode, multicast scouting off, connect to GRASP_ZENOH_CONNECT (tcp/127.0.0.1:7447), and keep
 retrying the router so a service may start before it (compose starts them in parallel).
+
+Two defaults are about failure: a 3 s link lease (zenoh's is 10 s), so a frozen or cut-off
+process is dropped, its token withdrawn and its pending queries ended within about 3 s; and
+an rx ``max_message_size`` per process from grasp_bus.limits, so an oversized message is
+refused before it is assembled in memory.
 """
 
 from __future__ import annotations
@@ -13,6 +18,10 @@ import os
 
 import zenoh
 
+from grasp_bus import limits
+
+LEASE_MS = 3000
+KEEP_ALIVE = 4  # keep-alives per lease
 DEFAULT_ENDPOINT = "tcp/127.0.0.1:7447"
 ENV_CONNECT = "GRASP_ZENOH_CONNECT"
 ENV_LISTEN = "GRASP_ZENOH_LISTEN"
@@ -82,8 +91,13 @@ def make_config(
     config_file: str | None = None,
     cfg: list[str] | None = None,
     connect_timeout: float | None = None,
+    process: str = "operator",
 ) -> zenoh.Config:
-    """Build a zenoh.Config; explicit arguments beat environment variables beat defaults."""
+    """Build a zenoh.Config; explicit arguments beat environment variables beat defaults.
+
+    ``process`` names the service (sim, detector, angle, planner, operator, router); it sets
+    the largest message this session accepts (grasp_bus.limits.PROCESS).
+    """
     config_file = config_file or os.environ.get(ENV_CONFIG)
     conf = zenoh.Config.from_file(config_file) if config_file else zenoh.Config()
     mode = mode or os.environ.get(ENV_MODE) or "client"
@@ -97,6 +111,9 @@ def make_config(
     if listen:
         conf.insert_json5("listen/endpoints", json.dumps(listen))
     conf.insert_json5("scouting/multicast/enabled", "false")
+    conf.insert_json5("transport/link/tx/lease", str(LEASE_MS))
+    conf.insert_json5("transport/link/tx/keep_alive", str(KEEP_ALIVE))
+    conf.insert_json5("transport/link/rx/max_message_size", str(limits.process_limit(process)))
     if mode == "client":
         timeout_ms = -1 if connect_timeout is None else int(connect_timeout * 1000)
         conf.insert_json5("connect/timeout_ms", json.dumps({"client": timeout_ms}))
@@ -113,9 +130,10 @@ def make_config(
     return conf
 
 
-def config_from_args(args: argparse.Namespace) -> zenoh.Config:
+def config_from_args(args: argparse.Namespace, process: str = "operator") -> zenoh.Config:
     """Build the config from flags added by add_zenoh_args."""
     return make_config(
+        process=process,
         mode=args.mode,
         connect=args.connect,
         listen=args.listen,

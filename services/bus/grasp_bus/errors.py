@@ -24,7 +24,8 @@ class ErrorCode(StrEnum):
 class BusError(Exception):
     """A failure of a bus call or of a request, with a machine-readable code."""
 
-    def __init__(self, code: ErrorCode | str, message: str) -> None:
+    def __init__(self, code: ErrorCode | str, message: str, service: str = "") -> None:
         super().__init__(f"[{code}] {message}")
         self.code = ErrorCode(code) if code in ErrorCode._value2member_map_ else code
         self.message = message
+        self.service = service  # the service at fault, when the caller knows it

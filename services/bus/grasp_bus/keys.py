@@ -10,6 +10,9 @@ PREFIX = "grasp"
 VERSION = "v1"
 
 SERVICES = ("sim", "detector", "angle", "planner", "operator")
+# The services a pick needs (``grasp status`` checks these by default). grasp-router answers
+# health too, under grasp/router/ (zenohd does not, so it is reported but not required).
+NEEDED = ("sim", "detector", "angle", "planner")
 
 
 def key(service: str, resource: str, version: str = VERSION) -> str:
@@ -27,9 +30,38 @@ def alive(service: str, instance: str | None = None) -> str:
     return key(service, f"alive/{instance}") if instance else key(service, "alive/**")
 
 
+def instance_key(service: str, instance: str, resource: str, version: str = VERSION) -> str:
+    """Key of one resource of one instance: ``grasp/<service>/@<instance>/<version>/<resource>``.
+
+    ``@instance`` is a Zenoh verbatim chunk: wildcards never match it, so a query on this key
+    reaches that instance only, while ``grasp/<service>/**`` (every instance) does not see it.
+    """
+    return f"{PREFIX}/{service}/@{instance}/{version}/{resource}"
+
+
+def instance_space(service: str, instance: str) -> str:
+    """Key expression of every resource of one instance."""
+    return f"{PREFIX}/{service}/@{instance}/**"
+
+
+def stream_token(service: str, instance: str | None = None) -> str:
+    """Liveliness key of an instance that takes a share of a stream (detector stream mode)."""
+    return key(service, f"stream/{instance}") if instance else key(service, "stream/*")
+
+
+def instance_of(alive_key: str) -> str:
+    """The instance id at the end of a liveliness key."""
+    return str(alive_key).rsplit("/", 1)[-1]
+
+
 def parse(key_expr: str) -> tuple[str, str, str]:
-    """Split a concrete key into (service, version, resource); raise ValueError if malformed."""
+    """Split a concrete key into (service, version, resource); raise ValueError if malformed.
+
+    An instance chunk (``grasp/<service>/@<instance>/...``) is skipped.
+    """
     parts = str(key_expr).split("/")
+    if len(parts) >= 3 and parts[2].startswith("@"):
+        parts = parts[:2] + parts[3:]
     if len(parts) < 4 or parts[0] != PREFIX:
         raise ValueError(
             f"key {key_expr!r} is not of the form {PREFIX}/<service>/<version>/<resource>"
@@ -47,6 +79,7 @@ SIM_EXECUTE = key("sim", "execute")
 SIM_GRIPPER = key("sim", "gripper")
 SIM_TRUTH = key("sim", "truth")
 SIM_STOP = key("sim", "stop")
+SIM_HEARTBEAT = key("sim", "heartbeat")  # the motion owner's deadman pulses (puts)
 
 # Detector
 DETECTOR_DETECT = key("detector", "detect")
@@ -58,3 +91,6 @@ ANGLE_RELOAD = key("angle", "reload")
 
 # Planner
 PLANNER_GRASP = key("planner", "grasp")
+
+# Every service answers this (grasp_bus.server); the supervisor and ``grasp status`` use it.
+HEALTH = "health"

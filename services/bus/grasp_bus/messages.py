@@ -38,6 +38,42 @@ def _finite(name: str, values: Any) -> None:
         raise _bad(f"{name} contains NaN or infinity")
 
 
+def _nonfinite_path(value: Any, path: str) -> str | None:
+    """The path of the first NaN or infinity anywhere in a decoded message, or None."""
+    if isinstance(value, float):
+        return None if math.isfinite(value) else path
+    if isinstance(value, msgspec.Struct):
+        for name in value.__struct_fields__:
+            bad = _nonfinite_path(getattr(value, name), f"{path}.{name}")
+            if bad:
+                return bad
+        return None
+    if isinstance(value, dict):
+        for k, v in value.items():
+            bad = _nonfinite_path(v, f"{path}[{k!r}]")
+            if bad:
+                return bad
+        return None
+    if isinstance(value, list) and value:
+        if isinstance(value[0], (float, int)) or (
+            isinstance(value[0], list) and value[0] and isinstance(value[0][0], (float, int))
+        ):
+            try:  # numeric arrays (trajectories) in one vectorised check
+                arr = np.asarray(value, dtype=float)
+            except (ValueError, TypeError):
+                arr = None
+            if arr is not None:
+                if np.all(np.isfinite(arr)):
+                    return None
+                idx = np.argwhere(~np.isfinite(arr))[0]
+                return path + "".join(f"[{int(i)}]" for i in idx)
+        for i, v in enumerate(value):
+            bad = _nonfinite_path(v, f"{path}[{i}]")
+            if bad:
+                return bad
+    return None
+
+
 # --- images and cameras -----------------------------------------------------------------
 
 
@@ -168,6 +204,8 @@ class RobotState(Message, kw_only=True, forbid_unknown_fields=True):
     gripper_opening: float
     held: str | None = None
     busy: bool = False
+    instance: str = ""  # the sim instance that published it (a restarted sim is a new one)
+    fault: str = ""  # why the last motion was stopped, if it was
 
 
 class ResetRequest(Message, kw_only=True, forbid_unknown_fields=True):
@@ -205,6 +243,35 @@ class CaptureRequest(Message, kw_only=True, forbid_unknown_fields=True):
             raise _bad(f"capture encoding {self.encoding!r} not one of rgb8, jpeg")
 
 
+MAX_OWNERS = 4
+
+
+def _lease_valid(owner: list[str], motion_id: str, heartbeat_timeout: float) -> None:
+    """A motion must name its owners (liveliness keys) and the id its heartbeats carry."""
+    if not owner:
+        raise _bad(
+            "a motion needs an owner: the liveliness keys of the caller (and of whoever it acts "
+            "for), so the sim can stop the arm when they go (see grasp_bus.motion)"
+        )
+    if len(owner) > MAX_OWNERS:
+        raise _bad(f"a motion has at most {MAX_OWNERS} owners, got {len(owner)}")
+    for k in owner:
+        parts = k.split("/")
+        if len(parts) != 5 or parts[0] != "grasp" or parts[3] != "alive" or "*" in k:
+            raise _bad(f"owner {k!r} is not a liveliness key grasp/<service>/v1/alive/<instance>")
+    if not 1 <= len(motion_id) <= 64:
+        raise _bad("motion_id must be 1..64 characters (the id its heartbeats carry)")
+    if not (math.isfinite(heartbeat_timeout) and 0.2 <= heartbeat_timeout <= 5.0):
+        raise _bad(f"heartbeat_timeout must be in [0.2, 5] s, got {heartbeat_timeout}")
+
+
+class Heartbeat(Message, kw_only=True, forbid_unknown_fields=True):
+    """The motion owner's deadman pulse on grasp/sim/v1/heartbeat while a motion runs."""
+
+    motion_id: str
+    stamp: float = 0.0
+
+
 class ExecuteRequest(Message, kw_only=True, forbid_unknown_fields=True):
     """A joint trajectory: ``points[i]`` is the arm setpoint at time ``i * dt``."""
 
@@ -213,6 +280,10 @@ class ExecuteRequest(Message, kw_only=True, forbid_unknown_fields=True):
     joints: list[str] = msgspec.field(
         default_factory=lambda: ["shoulder", "elbow", "lift", "wrist"]
     )
+    # The motion lease (see MotionLease): who owns the motion and how it proves it is still there.
+    owner: list[str] = msgspec.field(default_factory=list)
+    motion_id: str = ""
+    heartbeat_timeout: float = 1.0
 
     def validate(self) -> None:
         if not self.points:
@@ -226,6 +297,7 @@ class ExecuteRequest(Message, kw_only=True, forbid_unknown_fields=True):
                     f"point {i} has {len(p)} values, expected {n} ({', '.join(self.joints)})"
                 )
         _finite("trajectory", self.points)
+        _lease_valid(self.owner, self.motion_id, self.heartbeat_timeout)
 
 
 class ExecuteReply(Message, kw_only=True, forbid_unknown_fields=True):
@@ -240,13 +312,17 @@ class ExecuteReply(Message, kw_only=True, forbid_unknown_fields=True):
 
 
 class GripperRequest(Message, kw_only=True, forbid_unknown_fields=True):
-    """Open or close the gripper."""
+    """Open or close the gripper (a motion too: it carries the same lease as ExecuteRequest)."""
 
     command: str
+    owner: list[str] = msgspec.field(default_factory=list)
+    motion_id: str = ""
+    heartbeat_timeout: float = 1.0
 
     def validate(self) -> None:
         if self.command not in ("open", "close"):
             raise _bad(f"gripper command {self.command!r} not one of open, close")
+        _lease_valid(self.owner, self.motion_id, self.heartbeat_timeout)
 
 
 class GripperReply(Message, kw_only=True, forbid_unknown_fields=True):
@@ -372,8 +448,11 @@ class GraspRequest(Message, kw_only=True, forbid_unknown_fields=True):
     place_back: bool = True  # put the object down again after verifying the hold
     refine: bool = True  # look again from above the object before descending
     hold_s: float = 1.0  # how long the lifted object must stay held
+    owner: str = ""  # the requester's liveliness key: the arm stops when it goes
 
     def validate(self) -> None:
+        if self.owner:
+            _lease_valid([self.owner], "grasp", 1.0)
         if self.object not in OBJECT_NAMES:
             raise _bad(f"unknown object {self.object!r} (known: {', '.join(OBJECT_NAMES)})")
         if self.gripper is not None and self.gripper not in ("two", "three"):
@@ -392,10 +471,12 @@ class Stage(Message, kw_only=True, forbid_unknown_fields=True):
 
 
 class ErrorInfo(Message, kw_only=True, forbid_unknown_fields=True):
-    """Why a pick failed (the same code set as error replies)."""
+    """Why a pick failed (the same code set as error replies), where, and who was at fault."""
 
     code: str
     message: str
+    stage: str = ""  # the stage that failed
+    service: str = ""  # the service at fault (grasp-sim, grasp-detector, ...), if one was
 
 
 class GraspResult(Message, kw_only=True, forbid_unknown_fields=True):
@@ -413,6 +494,24 @@ class GraspResult(Message, kw_only=True, forbid_unknown_fields=True):
     compute_ms: float = 0.0  # planning + perception (detect/angle calls) wall time
     plan_ms: float = 0.0  # IK and Ruckig alone
     models: dict[str, str] = msgspec.field(default_factory=dict)
+
+
+# --- health ----------------------------------------------------------------------------
+
+
+class HealthRequest(Message, kw_only=True, forbid_unknown_fields=True):
+    """Is this instance answering? (every service serves ``health``)."""
+
+
+class HealthReply(Message, kw_only=True, forbid_unknown_fields=True):
+    """One instance's health: answered on the same worker pool as every other query."""
+
+    service: str
+    instance: str
+    pid: int
+    uptime_s: float
+    in_flight: int = 0  # queries being answered now
+    answered: int = 0  # queries answered since start
 
 
 # --- errors ----------------------------------------------------------------------------
@@ -457,5 +556,8 @@ def decode(payload: bytes | bytearray | memoryview, typ: type[T]) -> T:
         except (msgspec.DecodeError, msgspec.ValidationError) as err:
             raise _bad(f"payload is not a valid {typ.__name__}: {err}") from None
     if isinstance(msg, Message):
+        bad = _nonfinite_path(msg, typ.__name__)
+        if bad:
+            raise _bad(f"{bad} is NaN or infinity: every number on the bus must be finite")
         msg.validate()
     return msg

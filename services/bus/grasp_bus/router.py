@@ -1,38 +1,41 @@
-"""A Zenoh router for the local stack: a zenoh session in router mode (docker uses zenohd)."""
+"""A Zenoh router for the local stack: a zenoh session in router mode (docker uses zenohd).
+
+It also answers ``grasp/router/v1/health`` and holds a liveliness token, so the supervisor
+and ``grasp status`` can tell a frozen router from a live one, and it drops oversized
+messages per key (grasp_bus.limits) before any service sees them.
+"""
 
 from __future__ import annotations
 
 import argparse
+import json
 import logging
-import signal
-import threading
 
-import zenoh
-
+from grasp_bus import limits
 from grasp_bus.config import add_zenoh_args, config_from_args
 from grasp_bus.logs import setup_logging
+from grasp_bus.server import Service, serve_until_signal
 
 log = logging.getLogger("grasp-router")
 
 
 def main(argv: list[str] | None = None) -> int:
     """Run a router until SIGINT or SIGTERM."""
-    parser = argparse.ArgumentParser(prog="grasp-router", description=__doc__)
+    parser = argparse.ArgumentParser(prog="grasp-router", description=__doc__.split("\n\n")[0])
     add_zenoh_args(parser)
     args = parser.parse_args(argv)
     setup_logging()
     args.mode = "router"
     if not args.listen:
         args.listen = ["tcp/127.0.0.1:7447"]
-    conf = config_from_args(args)
-    stop = threading.Event()
-    signal.signal(signal.SIGTERM, lambda *_: stop.set())
-    signal.signal(signal.SIGINT, lambda *_: stop.set())
-    with zenoh.open(conf) as session:
-        log.info("router %s listening on %s", session.zid(), ", ".join(args.listen))
-        stop.wait()
-    log.info("router stopped")
-    return 0
+    conf = config_from_args(args, "router")
+    conf.insert_json5("low_pass_filter", json.dumps(limits.router_filters()))
+    return serve_until_signal(
+        conf,
+        lambda session: Service(session, "router", {}),
+        "grasp-router",
+        "listening on " + ", ".join(args.listen),
+    )
 
 
 if __name__ == "__main__":

@@ -1,16 +1,21 @@
 """Serving a service on the bus: one queryable per service, dispatch by resource.
 
 A single queryable on ``grasp/<service>/**`` lets the service answer a wrong key version or an
-unknown resource with an error reply that says so, instead of the caller seeing silence.
-Queries are handled on a small thread pool so a long request (a trajectory) never blocks
-Zenoh's own threads; handlers that must not overlap take their own locks.
+unknown resource with an error reply that says so, instead of the caller seeing silence. A
+second one on ``grasp/<service>/@<instance>/**`` (a verbatim chunk no wildcard matches) is how
+grasp_bus.client addresses one replica. Every service answers ``health`` on the same worker
+pool as its other queries, so a jammed service reads as hung. Queries are handled on a small
+thread pool so a long request (a trajectory) never blocks Zenoh's own threads; handlers that
+must not overlap take their own locks.
 """
 
 from __future__ import annotations
 
 import logging
+import os
 import signal
 import threading
+import time
 import uuid
 from collections.abc import Callable
 from concurrent.futures import ThreadPoolExecutor
@@ -20,13 +25,13 @@ from typing import Protocol
 import msgspec
 import zenoh
 
-from grasp_bus import keys
+from grasp_bus import keys, limits
 from grasp_bus.errors import BusError, ErrorCode
-from grasp_bus.messages import ErrorReply, decode, encode
+from grasp_bus.messages import ErrorReply, HealthReply, HealthRequest, decode, encode
 
 log = logging.getLogger(__name__)
 
-DEFAULT_MAX_PAYLOAD = 4 * 1024 * 1024
+DEFAULT_MAX_PAYLOAD = limits.DEFAULT_REQUEST
 
 
 @dataclass
@@ -51,13 +56,37 @@ class Service:
     ) -> None:
         self.session = session
         self.name = name
-        self.handlers = handlers
+        self.handlers = {**handlers, keys.HEALTH: Handler(HealthRequest, self._health)}
         self.instance = instance or uuid.uuid4().hex[:12]
+        self._started = time.monotonic()
+        self._count_lock = threading.Lock()
+        self._in_flight = 0
+        self._answered = 0
         self._pool = ThreadPoolExecutor(max_workers=workers, thread_name_prefix=f"{name}-q")
         self._closed = threading.Event()
-        self._queryable = session.declare_queryable(keys.service_space(name), self._on_query)
+        self._queryables = [
+            session.declare_queryable(keys.service_space(name), self._on_query),
+            session.declare_queryable(keys.instance_space(name, self.instance), self._on_query),
+        ]
         self._token = session.liveliness().declare_token(keys.alive(name, self.instance))
         log.info("grasp-%s serving %s (instance %s)", name, keys.service_space(name), self.instance)
+
+    @property
+    def token_key(self) -> str:
+        """This instance's liveliness key (motions name it as their owner)."""
+        return keys.alive(self.name, self.instance)
+
+    def _health(self, _req: HealthRequest) -> HealthReply:
+        with self._count_lock:
+            in_flight, answered = self._in_flight - 1, self._answered  # minus this query
+        return HealthReply(
+            service=f"grasp-{self.name}",
+            instance=self.instance,
+            pid=os.getpid(),
+            uptime_s=round(time.monotonic() - self._started, 3),
+            in_flight=max(0, in_flight),
+            answered=answered,
+        )
 
     def _on_query(self, query: zenoh.Query) -> None:
         if self._closed.is_set():
@@ -76,6 +105,8 @@ class Service:
 
     def _handle(self, query: zenoh.Query) -> None:
         key = str(query.key_expr)
+        with self._count_lock:
+            self._in_flight += 1
         try:
             try:
                 _, version, resource = keys.parse(key)
@@ -110,12 +141,16 @@ class Service:
             self._reply_error(query, ErrorCode.INTERNAL, f"{type(err).__name__}: {err}")
         finally:
             query.drop()
+            with self._count_lock:
+                self._in_flight -= 1
+                self._answered += 1
 
     def close(self) -> None:
         """Stop answering and withdraw the liveliness token."""
         self._closed.set()
         self._token.undeclare()
-        self._queryable.undeclare()
+        for q in self._queryables:
+            q.undeclare()
         self._pool.shutdown(wait=True, cancel_futures=True)
 
 

@@ -10,6 +10,7 @@ from grasp_bus.messages import (
     CaptureRequest,
     DetectRequest,
     ExecuteRequest,
+    GraspRequest,
     GripperRequest,
     Image,
     ResetRequest,
@@ -66,16 +67,35 @@ def test_image_byte_count_must_match_size():
 
 
 def test_trajectory_validation():
-    ok = ExecuteRequest(points=[[0.0, 0.0, 0.0, 0.0]], dt=0.01)
+    lease = {"owner": ["grasp/planner/v1/alive/abc"], "motion_id": "m1"}
+    ok = ExecuteRequest(points=[[0.0, 0.0, 0.0, 0.0]], dt=0.01, **lease)
     assert decode(encode(ok), ExecuteRequest).points == [[0.0, 0.0, 0.0, 0.0]]
     for bad, msg in [
-        (ExecuteRequest(points=[[0.0, math.nan, 0.0, 0.0]], dt=0.01), "NaN"),
-        (ExecuteRequest(points=[[0.0, 0.0, 0.0]], dt=0.01), "point 0 has 3 values"),
-        (ExecuteRequest(points=[], dt=0.01), "no points"),
-        (ExecuteRequest(points=[[0.0] * 4], dt=-1.0), "dt must be"),
+        (ExecuteRequest(points=[[0.0, math.nan, 0.0, 0.0]], dt=0.01, **lease), "NaN"),
+        (ExecuteRequest(points=[[0.0, 0.0, 0.0]], dt=0.01, **lease), "point 0 has 3 values"),
+        (ExecuteRequest(points=[], dt=0.01, **lease), "no points"),
+        (ExecuteRequest(points=[[0.0] * 4], dt=-1.0, **lease), "dt must be"),
+        (ExecuteRequest(points=[[0.0] * 4], dt=0.01), "a motion needs an owner"),
+        (
+            ExecuteRequest(points=[[0.0] * 4], dt=0.01, owner=["grasp/**"], motion_id="m"),
+            "not a liveliness key",
+        ),
+        (ExecuteRequest(points=[[0.0] * 4], dt=0.01, owner=lease["owner"]), "motion_id"),
     ]:
         with pytest.raises(BusError, match=msg):
             decode(encode(bad), ExecuteRequest)
+
+
+@pytest.mark.parametrize("value", [math.nan, math.inf, -math.inf])
+def test_non_finite_numbers_are_refused_in_every_message(value):
+    img = Image.from_array(np.zeros((2, 2, 3), np.uint8), stamp=value)
+    with pytest.raises(BusError, match=r"DetectRequest.image.stamp is NaN or infinity"):
+        decode(encode(DetectRequest(image=img)), DetectRequest)
+    with pytest.raises(BusError, match="hold_s is NaN or infinity"):
+        decode(encode(GraspRequest(object="toroid", hold_s=value)), GraspRequest)
+    pose = ResetRequest(seed=1, poses={"cylinder": [0.3, value, 0.0]})
+    with pytest.raises(BusError, match=r"poses\['cylinder'\]\[1\]"):
+        decode(encode(pose), ResetRequest)
 
 
 def test_reset_request_bounds():

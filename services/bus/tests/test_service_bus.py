@@ -14,6 +14,10 @@ from grasp_bus.messages import GripperReply, GripperRequest
 from grasp_bus.server import Handler, Service
 
 
+def _req(command):
+    return GripperRequest(command=command, owner=["grasp/operator/v1/alive/test"], motion_id="t")
+
+
 def _gripper(req):
     if req.command == "close":
         time.sleep(2.0)  # slower than the caller's timeout in test_timeout
@@ -45,7 +49,7 @@ def _key(resource, version="v1"):
 
 def test_reply_and_liveliness(served, session):
     assert wait_alive(session, "testsvc", timeout=5)[0].endswith(served.instance)
-    rep = call_retry(session, _key("gripper"), GripperRequest(command="open"), GripperReply)
+    rep = call_retry(session, _key("gripper"), _req("open"), GripperReply)
     assert rep.opening == 0.05
 
 
@@ -60,21 +64,21 @@ def test_reply_and_liveliness(served, session):
     ],
 )
 def test_errors_are_replies_and_service_keeps_serving(served, session, key, payload, code, text):
-    call_retry(session, _key("gripper"), GripperRequest(command="open"), GripperReply)
+    call_retry(session, _key("gripper"), _req("open"), GripperReply)
     with pytest.raises(BusError) as e:
-        call(session, key, GripperRequest(command="open"), GripperReply, timeout=3, payload=payload)
+        call(session, key, _req("open"), GripperReply, timeout=3, payload=payload)
     assert e.value.code == code and text in e.value.message
     assert "grasp-testsvc" in e.value.message
     assert (
-        call(session, _key("gripper"), GripperRequest(command="open"), GripperReply).opening == 0.05
+        call(session, _key("gripper"), _req("open"), GripperReply).opening == 0.05
     )
 
 
 def test_timeout_is_a_failure(served, session):
-    call_retry(session, _key("gripper"), GripperRequest(command="open"), GripperReply)
+    call_retry(session, _key("gripper"), _req("open"), GripperReply)
     t0 = time.monotonic()
     with pytest.raises(BusError) as e:
-        call(session, _key("gripper"), GripperRequest(command="close"), GripperReply, timeout=0.5)
+        call(session, _key("gripper"), _req("close"), GripperReply, timeout=0.5)
     assert e.value.code == ErrorCode.TIMEOUT
     assert time.monotonic() - t0 < 1.5
 
@@ -84,7 +88,7 @@ def test_zero_replies_is_a_failure(session):
         call(
             session,
             keys.key("nobody", "here"),
-            GripperRequest(command="open"),
+            _req("open"),
             GripperReply,
             timeout=1,
         )
@@ -103,17 +107,17 @@ def test_token_goes_when_service_closes(router, session):
 
 
 def test_concurrent_queries_do_not_block_each_other(served, session):
-    call_retry(session, _key("gripper"), GripperRequest(command="open"), GripperReply)
+    call_retry(session, _key("gripper"), _req("open"), GripperReply)
     results = []
     slow = threading.Thread(
         target=lambda: results.append(
-            call(session, _key("gripper"), GripperRequest(command="close"), GripperReply, timeout=5)
+            call(session, _key("gripper"), _req("close"), GripperReply, timeout=5)
         )
     )
     slow.start()
     time.sleep(0.2)
     t0 = time.monotonic()
-    call(session, _key("gripper"), GripperRequest(command="open"), GripperReply, timeout=5)
+    call(session, _key("gripper"), _req("open"), GripperReply, timeout=5)
     assert time.monotonic() - t0 < 1.0
     slow.join()
     assert results[0].command == "close"

@@ -89,7 +89,7 @@ def main(argv: list[str] | None = None) -> int:
     detector.detect(np.zeros((IMAGE_SIZE, IMAGE_SIZE, 3), np.uint8))  # warm-up: first call is slow
     log.info("model %s (score >= %.2f)", detector.model_id, args.score_threshold)
     return serve_until_signal(
-        config_from_args(args),
+        config_from_args(args, "detector"),
         lambda session: DetectorService(
             session,
             detector,

@@ -9,7 +9,10 @@ Stream mode: subscribes to ``grasp/sim/v1/frame`` and publishes a DetectReply pe
 frame on ``grasp/detector/v1/detections`` (congestion control DROP). Only the latest frame
 is kept (a one-slot ring, like zenoh.handlers.RingChannel(1)): a frame that arrives while
 the model is busy replaces the waiting one, and a frame older than ``max_frame_age`` is
-dropped, so detections never lag behind a queue.
+dropped, so detections never lag behind a queue. Replicas share the stream: each instance in
+stream mode holds a ``grasp/detector/v1/stream/<instance>`` token and takes the frames whose
+``seq`` modulo the number of such instances is its rank, so every frame is processed once;
+when one goes, its token goes and the others take its share.
 """
 
 from __future__ import annotations
@@ -17,6 +20,7 @@ from __future__ import annotations
 import logging
 import threading
 import time
+import uuid
 
 import numpy as np
 import zenoh
@@ -24,6 +28,7 @@ import zenoh
 from grasp_bus import keys
 from grasp_bus.errors import BusError, ErrorCode
 from grasp_bus.messages import DetectReply, DetectRequest, Frame, Image, decode, encode
+from grasp_bus.presence import Presence
 from grasp_bus.server import Handler, Service
 from grasp_detector.detect import Detector
 
@@ -71,7 +76,14 @@ class DetectorService:
         self.session = session
         self.detector = detector
         self.max_frame_age = max_frame_age
-        self.stats = {"queries": 0, "frames_in": 0, "frames_done": 0, "frames_stale": 0}
+        self.stats = {
+            "queries": 0,
+            "frames_in": 0,
+            "frames_done": 0,
+            "frames_stale": 0,
+            "frames_other": 0,  # another replica's share
+        }
+        self.instance = instance or uuid.uuid4().hex[:12]
         self._lock = threading.Lock()
         self._closing = threading.Event()
         self._latest: zenoh.Sample | None = None
@@ -79,7 +91,13 @@ class DetectorService:
         self._sub = None
         self._pub = None
         self._worker = None
+        self._presence: Presence | None = None
+        self._stream_token = None
         if stream:
+            self._presence = Presence(session)
+            self._stream_token = session.liveliness().declare_token(
+                keys.stream_token("detector", self.instance)
+            )
             self._pub = session.declare_publisher(
                 keys.DETECTOR_DETECTIONS, congestion_control=zenoh.CongestionControl.DROP
             )
@@ -93,7 +111,7 @@ class DetectorService:
             "detector",
             {"detect": Handler(DetectRequest, self.on_detect, max_payload=MAX_PAYLOAD)},
             workers=workers,
-            instance=instance,
+            instance=self.instance,
         )
 
     def run(self, rgb: np.ndarray, seq: int = 0, stamp: float = 0.0) -> DetectReply:
@@ -124,6 +142,13 @@ class DetectorService:
             self.stats["frames_in"] += 1
         self._wake.set()
 
+    def _my_share(self, seq: int) -> bool:
+        """Whether this replica processes frame ``seq`` (all of them while it is alone)."""
+        members = self._presence.instances("detector", kind="stream") if self._presence else []
+        if self.instance not in members:
+            return True  # not yet seen in our own cache: better twice than never
+        return seq % len(members) == members.index(self.instance)
+
     def _stream_loop(self) -> None:
         while not self._closing.is_set():
             if not self._wake.wait(timeout=0.5):
@@ -135,6 +160,10 @@ class DetectorService:
                 continue
             try:
                 frame = decode(sample.payload.to_bytes(), Frame)
+                if not self._my_share(frame.seq):
+                    with self._lock:
+                        self.stats["frames_other"] += 1
+                    continue
                 if self.max_frame_age > 0 and time.time() - frame.stamp > self.max_frame_age:
                     with self._lock:
                         self.stats["frames_stale"] += 1
@@ -153,6 +182,10 @@ class DetectorService:
         self._closing.set()
         if self._sub is not None:
             self._sub.undeclare()
+        if self._stream_token is not None:
+            self._stream_token.undeclare()
+        if self._presence is not None:
+            self._presence.close()
         self.service.close()
         if self._worker is not None:
             self._wake.set()

@@ -14,7 +14,7 @@ import time
 import zenoh
 
 from grasp_bus import keys
-from grasp_bus.client import alive_instances, call_retry
+from grasp_bus.client import alive_instances, call, call_retry
 from grasp_bus.config import add_zenoh_args, config_from_args
 from grasp_bus.crops import square_crop
 from grasp_bus.errors import BusError, ErrorCode
@@ -27,10 +27,12 @@ from grasp_bus.messages import (
     Frame,
     GraspRequest,
     GraspResult,
+    HealthReply,
     Image,
     ResetRequest,
     SceneReply,
 )
+from grasp_bus.presence import declare_client_token
 
 EXIT_OK, EXIT_FAILED, EXIT_USAGE, EXIT_NO_BUS = 0, 1, 2, 3
 
@@ -39,15 +41,53 @@ def _exit_code(err: BusError) -> int:
     return EXIT_NO_BUS if err.code in (ErrorCode.TIMEOUT, ErrorCode.NO_REPLY) else EXIT_FAILED
 
 
+def _instance_health(session: zenoh.Session, svc: str, inst: str, timeout: float) -> dict:
+    try:
+        h = call(
+            session, keys.instance_key(svc, inst, keys.HEALTH), None, HealthReply, timeout=timeout
+        )
+    except BusError as err:
+        return {"id": inst, "state": "hung", "error": err.message}
+    return {"id": inst, "state": "alive", "pid": h.pid, "uptime_s": h.uptime_s}
+
+
 def cmd_status(session: zenoh.Session, args: argparse.Namespace) -> dict:
-    """Which services are alive, from their liveliness tokens."""
-    out = {}
-    for svc in keys.SERVICES:
-        if svc == "operator":
-            continue
-        inst = alive_instances(session, svc, timeout=args.timeout)
-        out[svc] = {"alive": bool(inst), "instances": [k.rsplit("/", 1)[-1] for k in inst]}
+    """Each service alive (answers health), hung (token, no answer) or absent (no token)."""
+    need = [n for n in args.need.split(",") if n] if args.need else list(keys.NEEDED)
+    unknown = sorted(set(need) - set(keys.SERVICES) - {"router"})
+    if unknown:
+        raise UsageError(f"--need: unknown services {', '.join(unknown)}")
+    wait = min(args.timeout, args.health_timeout)
+    out: dict = {}
+    for svc in ("router", *[s for s in keys.SERVICES if s != "operator"]):
+        insts = [keys.instance_of(k) for k in alive_instances(session, svc, timeout=wait)]
+        rows = [_instance_health(session, svc, i, wait) for i in insts]
+        if not rows:
+            state = "absent"
+        elif all(r["state"] == "alive" for r in rows):
+            state = "alive"
+        else:
+            state = "hung"
+        out[svc] = {"state": state, "alive": state == "alive", "instances": rows}
+    if out["router"]["state"] == "absent":  # zenohd answers no health: reachable is all we know
+        out["router"]["state"] = "reachable"
+    bad = [f"grasp-{s} is {out[s]['state']}" for s in need if out[s]["state"] != "alive"]
+    out["ok"] = not bad
+    if bad:
+        raise StatusFailed(out, "; ".join(bad))
     return out
+
+
+class StatusFailed(Exception):
+    """A needed service is not healthy (exit code 1, with the whole table)."""
+
+    def __init__(self, result: dict, message: str) -> None:
+        super().__init__(message)
+        self.result = result
+
+
+class UsageError(Exception):
+    """A flag value the parser could not check (exit code 2)."""
 
 
 def cmd_reset(session: zenoh.Session, args: argparse.Namespace) -> dict:
@@ -141,13 +181,20 @@ def _result_dict(res: GraspResult) -> dict:
 
 def cmd_pick(session: zenoh.Session, args: argparse.Namespace) -> dict:
     """Ask the planner to pick an object; a failed pick raises with the planner's reason."""
+    # the pick, and every motion it makes, is leased by this CLI's token: if the CLI goes
+    # (Ctrl-C, killed, cut off), the arm stops (grasp_bus.motion)
+    token, owner = declare_client_token(session, "operator")
     req = GraspRequest(
         object=args.object,
         gripper=args.gripper,
         place_back=not args.no_place,
         refine=not args.no_refine,
+        owner=owner,
     )
-    res = call_retry(session, keys.PLANNER_GRASP, req, GraspResult, timeout=args.pick_timeout)
+    try:
+        res = call_retry(session, keys.PLANNER_GRASP, req, GraspResult, timeout=args.pick_timeout)
+    finally:
+        token.undeclare()
     out = _result_dict(res)
     if not args.json:
         for st in res.stages:
@@ -194,7 +241,18 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--timeout", type=float, default=10.0, help="seconds to wait for each reply")
     add_zenoh_args(p)
     sub = p.add_subparsers(dest="cmd", required=True)
-    sub.add_parser("status", help="which services are alive").set_defaults(fn=cmd_status)
+    st = sub.add_parser(
+        "status", help="each service alive, hung or absent; exit 1 if a needed one is not alive"
+    )
+    st.add_argument(
+        "--need",
+        default=None,
+        help="comma-separated services that must be alive (default: " + ",".join(keys.NEEDED) + ")",
+    )
+    st.add_argument(
+        "--health-timeout", type=float, default=2.0, help="seconds for each health answer"
+    )
+    st.set_defaults(fn=cmd_status)
     r = sub.add_parser("reset", help="new scene from a seed")
     r.add_argument("--seed", type=int, required=True)
     r.add_argument("--gripper", choices=["two", "three"], default=None)
@@ -270,6 +328,16 @@ def main(argv: list[str] | None = None) -> int:
             return EXIT_NO_BUS
     try:
         result = args.fn(args) if session is None else args.fn(session, args)
+    except UsageError as err:
+        print(f"grasp {args.cmd}: {err}", file=sys.stderr)
+        return EXIT_USAGE
+    except StatusFailed as err:
+        if args.json:
+            print(json.dumps({**err.result, "ok": False}))
+        else:
+            _print_status(err.result)
+        print(f"grasp status: {err}", file=sys.stderr)
+        return EXIT_FAILED
     except PickFailed as err:
         if args.json:
             print(json.dumps({"ok": False, **err.result}))
@@ -291,6 +359,8 @@ def main(argv: list[str] | None = None) -> int:
     result["elapsed_s"] = round(time.monotonic() - t0, 3)
     if args.json:
         print(json.dumps({"ok": True, **result}))
+    elif args.cmd == "status":
+        _print_status(result)
     elif args.cmd != "pick":  # pick printed its stages already
         for k, v in result.items():
             print(f"{k}: {v}")
@@ -299,10 +369,18 @@ def main(argv: list[str] | None = None) -> int:
             f"picked the {result['object']} with the {result['gripper']}-finger gripper "
             f"in {result['cycle_s']:.2f} s"
         )
-    if args.cmd == "status" and not any(v["alive"] for v in result.values() if isinstance(v, dict)):
-        print("grasp status: no zgrasp service is alive on this router", file=sys.stderr)
-        return EXIT_FAILED
     return EXIT_OK
+
+
+def _print_status(result: dict) -> None:
+    for svc, v in result.items():
+        if not isinstance(v, dict):
+            continue
+        rows = ", ".join(
+            f"{r['id']} {r['state']}" + (f" (pid {r['pid']})" if "pid" in r else "")
+            for r in v["instances"]
+        )
+        print(f"{svc:<9} {v['state']:<9} {rows}")
 
 
 if __name__ == "__main__":

@@ -41,7 +41,7 @@ def main(argv: list[str] | None = None) -> int:
     t = Timeouts()
     t.detect, t.angle, t.sim = args.detect_timeout, args.angle_timeout, args.sim_timeout
     return serve_until_signal(
-        config_from_args(args),
+        config_from_args(args, "planner"),
         lambda session: PlannerService(session, t, args.speed),
         "grasp-planner",
     )

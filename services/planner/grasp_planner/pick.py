@@ -1,8 +1,11 @@
 """The pick, stage by stage, over the bus: look, detect, locate, (angle), refine, grasp, verify.
 
 Each stage is timed and reported. Any failure (an error reply, a timeout, zero replies, the
-object not in view, out of reach, nothing held) ends the pick with a clear error; the arm is
-then told to stop (it is already still: motions are synchronous) and stays where it is.
+object not in view, out of reach, nothing held) ends the pick with a clear error that names
+the stage and the service at fault; the arm is told to stop before the failure is reported.
+Every motion is leased (grasp_bus.motion) by this planner and by the requester, so the sim
+stops the arm by itself if either goes, even when the stop is lost. A pick succeeds only when
+every stage it ran succeeded, place included.
 """
 
 from __future__ import annotations
@@ -46,6 +49,8 @@ from grasp_bus.messages import (
     StopReply,
     StopRequest,
 )
+from grasp_bus.motion import MotionCaller
+from grasp_bus.presence import presence_of
 from grasp_planner.camera import image_angle_to_yaw, pixel_to_plane, world_to_pixel
 from grasp_planner.trajectory import Limits, Plan, hold, plan
 
@@ -68,13 +73,20 @@ class Picker:
     """Runs picks on a session; one at a time (a second request gets ``busy``)."""
 
     def __init__(
-        self, session: zenoh.Session, timeouts: Timeouts | None = None, speed: float = 1.0
+        self,
+        session: zenoh.Session,
+        owner: str,
+        timeouts: Timeouts | None = None,
+        speed: float = 1.0,
     ) -> None:
         self.session = session
         self.t = timeouts or Timeouts()
         self.speed = speed
+        self.motion = MotionCaller(session, owner)
+        self.presence = presence_of(session)
         self._busy = threading.Lock()
         self._current: tuple[str, float] | None = None
+        self._requester = ""  # the liveliness key of whoever asked for the pick running now
 
     # --- bus calls ---------------------------------------------------------------------------
 
@@ -89,8 +101,24 @@ class Picker:
         )
 
     def _execute(self, p: Plan) -> ExecuteReply:
+        self._requester_present()
         req = ExecuteRequest(points=p.points.tolist(), dt=p.dt)
-        return self._sim("execute", req, ExecuteReply, timeout=p.duration + self.t.motion_margin)
+        timeout = p.duration + self.t.motion_margin
+        return self.motion.execute(req, timeout, on_behalf_of=[self._requester])
+
+    def _gripper(self, command: str) -> GripperReply:
+        self._requester_present()
+        req = GripperRequest(command=command)
+        return self.motion.gripper(req, self.t.sim, on_behalf_of=[self._requester])
+
+    def _requester_present(self) -> None:
+        """No new motion for a requester that has gone (the sim checks this too)."""
+        if self._requester and not self.presence.is_alive(self._requester):
+            raise BusError(
+                ErrorCode.FAILED,
+                f"the requester {self._requester} went away; no further motion",
+                service="requester",
+            )
 
     def _detect(self, frame: Frame) -> DetectReply:
         return call_retry(
@@ -125,10 +153,17 @@ class Picker:
                 f"(for {time.monotonic() - since:.1f} s); one pick at a time",
             )
         self._current = (req.object, time.monotonic())
+        self._requester = req.owner
         try:
+            if req.owner and self.presence.wait_alive([req.owner], timeout=1.0):
+                raise BusError(
+                    ErrorCode.BAD_REQUEST,
+                    f"the requester's liveliness token {req.owner} is not on the bus",
+                )
             return self._pick(req)
         finally:
             self._current = None
+            self._requester = ""
             self._busy.release()
 
     def _pick(self, req: GraspRequest) -> GraspResult:
@@ -139,9 +174,12 @@ class Picker:
             success=False, object=req.object, gripper=req.gripper or "?", stages=stages
         )
 
+        current = {"stage": ""}
+
         @contextmanager
         def stage(name: str) -> Iterator[dict]:
             info = {"detail": ""}
+            current["stage"] = name
             s0 = time.monotonic()
             try:
                 yield info
@@ -191,7 +229,7 @@ class Picker:
             with stage("observe") as st:
                 frame = self._sim("capture", CaptureRequest(), Frame)
                 q = np.asarray(frame.arm_q)
-                self._sim("gripper", GripperRequest(command="open"), GripperReply)
+                self._gripper("open")
                 if np.abs(q - q_obs).max() > 1e-3:
                     q = np.asarray(self._execute(timed_plan(q, q_obs)).final_q)
                 frame = self._sim("capture", CaptureRequest(), Frame)
@@ -234,7 +272,7 @@ class Picker:
             with stage("descend"):
                 q = np.asarray(self._execute(timed_plan(q, q_grasp)).final_q)
             with stage("close") as st:
-                g = self._sim("gripper", GripperRequest(command="close"), GripperReply)
+                g = self._gripper("close")
                 st["detail"] = f"opening {g.opening * 1000:.1f} mm, holds {g.held}"
                 if g.held != req.object:
                     raise BusError(
@@ -253,18 +291,18 @@ class Picker:
                         f"the {req.object} slipped: the gripper "
                         f"holds {rep.held or 'nothing'} after lifting",
                     )
-            res.success = True
             if req.place_back:
                 with stage("place"):
                     q = np.asarray(self._execute(timed_plan(q, q_grasp)).final_q)
-                    self._sim("gripper", GripperRequest(command="open"), GripperReply)
+                    self._gripper("open")
                     q = np.asarray(self._execute(timed_plan(q, q_above)).final_q)
+            res.success = True  # only now: every stage it ran succeeded, place included
         except BusError as err:
-            res.error = ErrorInfo(code=str(err.code), message=err.message)
             self._stop_arm()
+            res.error = _error_info(current["stage"], str(err.code), err.message, err.service)
         except ValueError as err:  # IK / planning failures
-            res.error = ErrorInfo(code=str(ErrorCode.OUT_OF_LIMITS), message=str(err))
             self._stop_arm()
+            res.error = _error_info(current["stage"], str(ErrorCode.OUT_OF_LIMITS), str(err), "")
         res.cycle_s = time.monotonic() - t0
         res.plan_ms = acc["plan"] * 1000
         res.compute_ms = (acc["plan"] + acc["perception"]) * 1000
@@ -351,7 +389,14 @@ class Picker:
             return None
 
     def _stop_arm(self) -> None:
+        """Cancel any motion before reporting a failure (the lease stops it if this is lost)."""
         try:
-            call(self.session, keys.SIM_STOP, StopRequest(), StopReply, timeout=2.0)
+            call(self.session, keys.SIM_STOP, StopRequest(), StopReply, timeout=1.0)
         except BusError as err:
-            log.warning("could not tell the sim to stop: %s", err)
+            log.warning("could not tell the sim to stop (its motion lease stops it): %s", err)
+
+
+def _error_info(stage: str, code: str, message: str, service: str) -> ErrorInfo:
+    """The failure as the operator reads it: stage, then what happened to whom."""
+    where = f"stage {stage}: " if stage else ""
+    return ErrorInfo(code=code, message=f"{where}{message}", stage=stage, service=service)

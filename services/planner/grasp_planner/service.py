@@ -8,8 +8,11 @@ planner cannot take (bad payload, busy) is an error reply.
 
 from __future__ import annotations
 
+import uuid
+
 import zenoh
 
+from grasp_bus import keys, limits
 from grasp_bus.messages import GraspRequest, GraspResult
 from grasp_bus.server import Handler, Service
 from grasp_planner.pick import Picker, Timeouts
@@ -21,13 +24,20 @@ class PlannerService:
     def __init__(
         self, session: zenoh.Session, timeouts: Timeouts | None = None, speed: float = 1.0
     ) -> None:
-        self.picker = Picker(session, timeouts, speed)
+        instance = uuid.uuid4().hex[:12]
+        # the planner's own token owns every motion it sends (grasp_bus.motion)
+        self.picker = Picker(session, keys.alive("planner", instance), timeouts, speed)
         self.service = Service(
             session,
             "planner",
             {
-                "grasp": Handler(GraspRequest, self.on_grasp, max_payload=64 * 1024),
+                "grasp": Handler(
+                    GraspRequest,
+                    self.on_grasp,
+                    max_payload=limits.request_limit("planner", "grasp"),
+                ),
             },
+            instance=instance,
         )
 
     def on_grasp(self, req: GraspRequest) -> GraspResult:
@@ -37,3 +47,4 @@ class PlannerService:
     def close(self) -> None:
         """Stop serving."""
         self.service.close()
+        self.picker.motion.close()

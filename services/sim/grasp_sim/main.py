@@ -55,7 +55,7 @@ def main(argv: list[str] | None = None) -> int:
     world = World()
     world.reset(args.seed, gripper=args.gripper)
     return serve_until_signal(
-        config_from_args(args),
+        config_from_args(args, "sim"),
         lambda session: SimService(
             session,
             world,

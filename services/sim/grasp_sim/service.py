@@ -1,6 +1,11 @@
 """grasp-sim on the bus: streams frames and state, answers the robot and scene queries.
 
-Queries: robot, reset, capture, execute, gripper, truth, stop.
+Queries: robot, reset, capture, execute, gripper, truth, stop (and health, as every service).
+
+Motions are leased (grasp_bus.motion): execute and gripper name their owners and carry a
+motion id whose heartbeats arrive on grasp/sim/v1/heartbeat. The arm is held still, with the
+reason logged, published in RobotState.fault and sent back as the error, as soon as an owner's
+token vanishes, heartbeats stop, the deadline passes or a real-time motion falls behind.
 
 Threads: Zenoh callbacks hand queries to grasp_bus.server's pool; one render thread owns the GL
 contexts (stream frames and capture requests); physics runs inside execute/gripper requests,
@@ -14,13 +19,14 @@ import logging
 import queue
 import threading
 import time
+import uuid
 from concurrent.futures import Future
 
 import cv2
 import numpy as np
 import zenoh
 
-from grasp_bus import keys
+from grasp_bus import keys, limits
 from grasp_bus.errors import BusError, ErrorCode
 from grasp_bus.messages import (
     CameraModel,
@@ -30,6 +36,7 @@ from grasp_bus.messages import (
     Frame,
     GripperReply,
     GripperRequest,
+    Heartbeat,
     Image,
     JointInfo,
     ObjectPose,
@@ -41,8 +48,11 @@ from grasp_bus.messages import (
     StopRequest,
     TruthReply,
     TruthRequest,
+    decode,
     encode,
 )
+from grasp_bus.motion import Lease
+from grasp_bus.presence import Presence
 from grasp_bus.server import Handler, Service
 from grasp_sim.render import FrameRenderer
 from grasp_sim.world import ARM_JOINTS, GRIPPERS, OBJECT_CLASSES, World
@@ -89,11 +99,16 @@ class SimService:
         self.stream_encoding = stream_encoding
         self.lock = threading.RLock()  # guards world.model/data
         self.motion = threading.Lock()  # one motion (execute, gripper, reset) at a time
-        self._stop_motion = threading.Event()
         self._closing = threading.Event()
         self._captures: queue.Queue[tuple[Future, str]] = queue.Queue()
         self._seq = 0
         self._scene_seed = scene_seed
+        self.instance = uuid.uuid4().hex[:12]
+        self._lease: Lease | None = None  # the motion running now
+        self._fault = ""  # why the last motion was stopped
+        self.presence = Presence(session)
+        self.presence.on_departure(self._on_departure)
+        self._beats = session.declare_subscriber(keys.SIM_HEARTBEAT, self._on_heartbeat)
         self._desc = world.description()
         self._limits = self._joint_limits()
         self.frame_pub = session.declare_publisher(
@@ -110,7 +125,7 @@ class SimService:
         self._render_thread.start()
         if not self._render_ready.wait(60) or self._render_error:
             raise RuntimeError(f"renderer failed to start: {self._render_error}")
-        payload = 64 * 1024 * 1024
+        payload = limits.request_limit("sim", "execute")
         self.service = Service(
             session,
             "sim",
@@ -123,6 +138,7 @@ class SimService:
                 "truth": Handler(TruthRequest, self.on_truth),
                 "stop": Handler(StopRequest, self.on_stop),
             },
+            instance=self.instance,
         )
 
     # --- helpers ---------------------------------------------------------------------------
@@ -199,6 +215,8 @@ class SimService:
                 gripper_opening=float(self.world.gripper_opening()),
                 held=self.world.held_object(),
                 busy=self.motion.locked(),
+                instance=self.instance,
+                fault=self._fault,
             )
 
     def _render_loop(self) -> None:
@@ -235,7 +253,53 @@ class SimService:
     def _take_motion(self, what: str) -> None:
         if not self.motion.acquire(blocking=False):
             raise BusError(ErrorCode.BUSY, f"cannot {what}: the arm is executing another command")
-        self._stop_motion.clear()
+
+    # --- motion leases -----------------------------------------------------------------------
+
+    def _on_departure(self, token: str) -> None:
+        lease = self._lease
+        if lease is not None:
+            lease.owner_gone(token)
+
+    def _on_heartbeat(self, sample: zenoh.Sample) -> None:
+        lease = self._lease
+        if lease is None:
+            return
+        try:
+            beat = decode(sample.payload.to_bytes(), Heartbeat)
+        except BusError:
+            return
+        if beat.motion_id == lease.motion_id:
+            lease.beat()
+
+    def _start_lease(
+        self, what: str, owners: list[str], motion_id: str, hb: float, duration: float
+    ) -> Lease:
+        """Refuse a motion whose owners are not on the bus; else make it the current lease."""
+        missing = self.presence.wait_alive(owners, timeout=1.0)
+        if missing:
+            raise BusError(
+                ErrorCode.FAILED,
+                f"refusing to {what}: its owner {', '.join(missing)} is not alive on the bus",
+            )
+        lease = Lease(owners, motion_id, hb, duration)
+        self._lease = lease
+        self._fault = ""
+        return lease
+
+    def _abort(self, what: str, lease: Lease, reason: str, done: int, total: int) -> BusError:
+        """Hold the arm where it is and say why the motion stopped."""
+        with self.lock:
+            q = self.world.arm_q()
+            self.world.set_arm_target(q)
+        elapsed = time.monotonic() - lease.started
+        self._fault = f"{what} stopped after {elapsed:.2f} s: {reason}"
+        log.warning("%s (%d/%d samples); holding at %s", self._fault, done, total, np.round(q, 4))
+        self.state_pub.put(encode(self.state()))
+        return BusError(
+            ErrorCode.FAILED,
+            f"{self._fault}; the arm holds at step {done} of {total}",
+        )
 
     # --- handlers --------------------------------------------------------------------------
 
@@ -369,17 +433,27 @@ class SimService:
             if ahead > 0:
                 time.sleep(ahead)
 
+    def _behind(self, t0_wall: float, t0_sim: float) -> float:
+        """How far a real-time motion lags its schedule (0 in fast pacing)."""
+        if not self.realtime:
+            return 0.0
+        return (time.monotonic() - t0_wall) - (float(self.world.data.time) - t0_sim)
+
     def on_execute(self, req: ExecuteRequest) -> ExecuteReply:
         """Run a joint trajectory, sample by sample, and report how well it was tracked."""
         pts = self.validate_trajectory(req)
         self._take_motion("execute")
         try:
+            lease = self._start_lease(
+                "execute", req.owner, req.motion_id, req.heartbeat_timeout, len(pts) * req.dt
+            )
             t0_wall, t0_sim = time.monotonic(), float(self.world.data.time)
             steps_per_point = max(1, round(req.dt / self.world.control_dt))
             err_max = np.zeros(len(ARM_JOINTS))
-            for p in pts:
-                if self._stop_motion.is_set():
-                    raise BusError(ErrorCode.FAILED, "execution stopped by a stop request")
+            for i, p in enumerate(pts):
+                reason = lease.check(self._behind(t0_wall, t0_sim))
+                if reason:
+                    raise self._abort("execute", lease, reason, i, len(pts))
                 with self.lock:
                     self.world.set_arm_target(p)
                     self.world.step(steps_per_point)
@@ -400,17 +474,29 @@ class SimService:
                 held=held,
             )
         finally:
+            self._lease = None
             self.motion.release()
 
     def on_gripper(self, req: GripperRequest) -> GripperReply:
         """Open or close the gripper and wait until the fingers settle."""
         self._take_motion(f"{req.command} the gripper")
         try:
+            settled_for, last, max_time = 0, None, 1.5
+            what = f"gripper {req.command}"
+            lease = self._start_lease(
+                what, req.owner, req.motion_id, req.heartbeat_timeout, max_time
+            )
             t0_wall, t0_sim = time.monotonic(), float(self.world.data.time)
             with self.lock:
                 self.world.set_gripper(req.command)
-            settled_for, last, max_time = 0, None, 1.5
+            steps = 0
             while float(self.world.data.time) - t0_sim < max_time:
+                reason = lease.check(self._behind(t0_wall, t0_sim))
+                if reason:
+                    with self.lock:
+                        self.world.hold_gripper()
+                    raise self._abort(what, lease, reason, steps, int(max_time / 0.01))
+                steps += 1
                 with self.lock:
                     self.world.step(1)
                     opening = self.world.gripper_opening()
@@ -431,6 +517,7 @@ class SimService:
             self.state_pub.put(encode(self.state()))
             return reply
         finally:
+            self._lease = None
             self.motion.release()
 
     def on_truth(self, _req: TruthRequest) -> TruthReply:
@@ -450,7 +537,9 @@ class SimService:
 
     def on_stop(self, _req: StopRequest) -> StopReply:
         """Stop the motion in progress; the arm holds where it is."""
-        self._stop_motion.set()
+        lease = self._lease
+        if lease is not None:
+            lease.fail("stopped by a stop request")
         with self.lock:
             self.world.set_arm_target(self.world.arm_q())
         return StopReply(stopped=True)
@@ -458,6 +547,8 @@ class SimService:
     def close(self) -> None:
         """Stop serving and streaming."""
         self.service.close()
+        self._beats.undeclare()
+        self.presence.close()
         self._closing.set()
         self._render_thread.join(timeout=5)
         self.frame_pub.undeclare()

@@ -679,6 +679,13 @@ class World:
         else:
             raise ValueError(f"gripper command must be 'open' or 'close', got {command!r}")
 
+    def hold_gripper(self) -> None:
+        """Set the finger setpoints to where the fingers are now (a stopped gripper motion)."""
+        ids = self._ids[self.gripper]
+        rng = self.model.actuator_ctrlrange[ids.finger_act]
+        q = self.data.qpos[ids.finger_qpos]
+        self.data.ctrl[ids.finger_act] = np.clip(q, rng[:, 0], rng[:, 1])
+
     def gripper_opening(self) -> float:
         """Metres between the pads ('two') or twice the mean pad radius ('three')."""
         q = self.data.qpos[self._ids[self.gripper].finger_qpos]
