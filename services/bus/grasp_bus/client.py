@@ -192,8 +192,8 @@ def call(
     if service and len(data) > limit:
         raise BusError(
             ErrorCode.PAYLOAD_TOO_LARGE,
-            f"{key}: a {len(data)}-byte request exceeds the {limit}-byte limit of {resource} "
-            "(not sent)",
+            f"{name} {resource}: the {len(data)}-byte request exceeds the {limit}-byte limit "
+            "(refused before sending)",
             service=name,
         )
     direct = not service or "/@" in key

@@ -91,6 +91,7 @@ ANGLE_RELOAD = key("angle", "reload")
 
 # Planner
 PLANNER_GRASP = key("planner", "grasp")
+PLANNER_PROGRESS = key("planner", "progress")  # PickProgress puts: each stage as it starts and ends
 
 # Every service answers this (grasp_bus.server); the supervisor and ``grasp status`` use it.
 HEALTH = "health"

@@ -470,6 +470,18 @@ class Stage(Message, kw_only=True, forbid_unknown_fields=True):
     detail: str = ""
 
 
+class PickProgress(Message, kw_only=True, forbid_unknown_fields=True):
+    """A stage of the pick running now, as it starts and as it ends (grasp/planner/v1/progress)."""
+
+    object: str
+    stage: str
+    event: str  # "start" | "end"
+    ok: bool = True
+    duration_s: float = 0.0
+    detail: str = ""
+    stamp: float = 0.0
+
+
 class ErrorInfo(Message, kw_only=True, forbid_unknown_fields=True):
     """Why a pick failed (the same code set as error replies), where, and who was at fault."""
 

@@ -1,13 +1,16 @@
 """The local stack: the router and every installed service as processes, run together.
 
-It waits until each service's liveliness token is up before saying the stack is ready, and on
-Ctrl-C or SIGTERM stops every process it started (by its own pid), leaving none behind.
-``--then CMD`` runs one command against the ready stack and then stops it (the README's demo).
+It waits until each service's liveliness token is up before saying the stack is ready, then
+supervises: a crashed process is restarted with backoff and a limit, a hung one (its health
+query unanswered) is killed and restarted, each event is logged, and the rest keeps running
+(see Policy). On Ctrl-C or SIGTERM it stops every process it started (by its own pid),
+leaving none behind. ``--then CMD`` runs one command against the ready stack and then stops it.
 """
 
 from __future__ import annotations
 
 import argparse
+import contextlib
 import importlib.util
 import logging
 import os
@@ -17,13 +20,18 @@ import subprocess
 import sys
 import threading
 import time
+from concurrent.futures import ThreadPoolExecutor
+from dataclasses import dataclass, field
 
 import zenoh
 
-from grasp_bus.client import wait_alive
+from grasp_bus import keys
+from grasp_bus.client import call, wait_alive
 from grasp_bus.config import make_config
 from grasp_bus.errors import BusError
 from grasp_bus.logs import setup_logging
+from grasp_bus.messages import HealthReply
+from grasp_bus.presence import presence_of
 
 log = logging.getLogger("grasp-stack")
 
@@ -59,8 +67,49 @@ def _wait_port(endpoint: str, timeout: float) -> None:
     raise BusError("timeout", f"router did not open {endpoint} within {timeout:.0f} s")
 
 
+@dataclass
+class Policy:
+    """How the stack heals: restarts with backoff and a limit, hung services killed.
+
+    Like ROS 2 launch's ``respawn`` and dora's ``restart_policy``: a crashed process is
+    restarted after ``backoff`` s, doubling up to ``max_backoff``; after ``max_restarts``
+    within ``window`` s it is given up (logged) and the rest keeps running. A process whose
+    instance has not answered ``health`` for ``hung_after`` s (0: never) is killed and
+    restarted like a crash. While the router itself is down nobody can answer, so services
+    are not judged then.
+    """
+
+    max_restarts: int = 5
+    window: float = 120.0
+    backoff: float = 0.5
+    max_backoff: float = 10.0
+    hung_after: float = 8.0
+    health_period: float = 1.0
+    health_timeout: float = 1.5
+
+
+@dataclass
+class Child:
+    """One supervised process and its restart record."""
+
+    name: str
+    argv: list[str]
+    proc: subprocess.Popen | None = None
+    started: float = 0.0
+    last_ok: float = 0.0  # monotonic time of its last health answer (0: none yet)
+    restarts: list[float] = field(default_factory=list)
+    due: float | None = None  # when to start it again
+    gave_up: bool = False
+    events: list[str] = field(default_factory=list)
+
+    @property
+    def pid(self) -> int | None:
+        """The pid of the running process, if any."""
+        return self.proc.pid if self.proc is not None and self.proc.poll() is None else None
+
+
 class Stack:
-    """Processes of one local stack; ``stop()`` ends them all, newest first."""
+    """Processes of one local stack, supervised; ``stop()`` ends them all, newest first."""
 
     def __init__(
         self,
@@ -69,74 +118,212 @@ class Stack:
         service_args: dict[str, list[str]],
         start_router: bool = True,
         log_dir: str | None = None,
+        policy: Policy | None = None,
     ) -> None:
         self.endpoint = endpoint
         self.services = services
         self.service_args = service_args
         self.start_router = start_router
         self.log_dir = log_dir
-        self.procs: list[tuple[str, subprocess.Popen]] = []
+        self.policy = policy or Policy()
+        self.children: list[Child] = []
+        self._session: zenoh.Session | None = None
+        self._next_health = 0.0
+        self._pool = ThreadPoolExecutor(max_workers=6, thread_name_prefix="stack-health")
+        self.startup_timeout = 90.0
 
-    def _spawn(self, name: str, argv: list[str]) -> subprocess.Popen:
+    @property
+    def procs(self) -> list[tuple[str, subprocess.Popen]]:
+        """(name, process) of every running child."""
+        return [(c.name, c.proc) for c in self.children if c.proc is not None]
+
+    def child(self, name: str) -> Child:
+        """The child of that name."""
+        return next(c for c in self.children if c.name == name)
+
+    def _event(self, c: Child, level: int, msg: str) -> None:
+        c.events.append(msg)
+        log.log(level, "%s", msg)
+
+    def _spawn(self, c: Child) -> None:
         out = None
         if self.log_dir:
             os.makedirs(self.log_dir, exist_ok=True)
-            out = open(os.path.join(self.log_dir, f"{name}.log"), "ab")  # noqa: SIM115
-        proc = subprocess.Popen(
-            argv, stdout=out, stderr=subprocess.STDOUT if out else None, start_new_session=True
+            out = open(os.path.join(self.log_dir, f"{c.name}.log"), "ab")  # noqa: SIM115
+        c.proc = subprocess.Popen(
+            c.argv, stdout=out, stderr=subprocess.STDOUT if out else None, start_new_session=True
         )
-        self.procs.append((name, proc))
-        log.info("started %s (pid %d): %s", name, proc.pid, " ".join(argv))
-        return proc
+        if out is not None:
+            out.close()  # the child has its own descriptor
+        c.started, c.last_ok, c.due = time.monotonic(), 0.0, None
+        log.info("started %s (pid %d): %s", c.name, c.proc.pid, " ".join(c.argv))
 
     def start(self, timeout: float = 60.0) -> None:
         """Start router and services; return once every service is alive on the bus."""
+        self.startup_timeout = max(timeout, 30.0)
         py = sys.executable
         if self.start_router:
-            self._spawn("router", [py, "-m", "grasp_bus.router", "-l", self.endpoint])
+            self.children.append(
+                Child("router", [py, "-m", "grasp_bus.router", "-l", self.endpoint])
+            )
+            self._spawn(self.children[-1])
             _wait_port(self.endpoint, timeout)
         mods = dict(SERVICES)
         for name in self.services:
-            self._spawn(
-                name, [py, "-m", mods[name], "-e", self.endpoint, *self.service_args.get(name, [])]
-            )
-        with zenoh.open(make_config(connect=[self.endpoint], connect_timeout=timeout)) as s:
-            for name in self.services:
-                deadline = time.monotonic() + timeout
-                while True:
-                    self.check()
-                    try:
-                        wait_alive(s, name, timeout=1.0)
-                        break
-                    except BusError:
-                        if time.monotonic() > deadline:
-                            raise BusError(
-                                "timeout", f"grasp-{name} not alive after {timeout:.0f} s"
-                            ) from None
-                log.info("grasp-%s is alive", name)
+            argv = [py, "-m", mods[name], "-e", self.endpoint, *self.service_args.get(name, [])]
+            self.children.append(Child(name, argv))
+            self._spawn(self.children[-1])
+        self._session = zenoh.open(make_config(connect=[self.endpoint], connect_timeout=timeout))
+        for name in self.services:
+            deadline = time.monotonic() + timeout
+            while True:
+                self.check()
+                try:
+                    wait_alive(self._session, name, timeout=1.0)
+                    break
+                except BusError:
+                    if time.monotonic() > deadline:
+                        raise BusError(
+                            "timeout", f"grasp-{name} not alive after {timeout:.0f} s"
+                        ) from None
+            log.info("grasp-%s is alive", name)
 
     def check(self) -> None:
-        """Raise if any process of the stack has exited."""
-        for name, proc in self.procs:
-            if proc.poll() is not None:
+        """Raise if any process of the stack has exited (during start-up)."""
+        for c in self.children:
+            if c.proc is not None and c.proc.poll() is not None:
                 raise BusError(
-                    "failed", f"{name} (pid {proc.pid}) exited with code {proc.returncode}"
+                    "failed", f"{c.name} (pid {c.proc.pid}) exited with code {c.proc.returncode}"
                 )
+
+    # --- healing -------------------------------------------------------------------------
+
+    def _schedule_restart(self, c: Child, why: str) -> None:
+        now = time.monotonic()
+        p = self.policy
+        c.restarts = [t for t in c.restarts if now - t < p.window]
+        if len(c.restarts) >= p.max_restarts:
+            c.gave_up, c.proc = True, None
+            self._event(
+                c,
+                logging.ERROR,
+                f"{c.name} {why}; gave up after {len(c.restarts)} restarts in {p.window:.0f} s "
+                "(the rest of the stack keeps running)",
+            )
+            return
+        delay = min(p.max_backoff, p.backoff * 2 ** len(c.restarts))
+        c.restarts.append(now)
+        c.due, c.proc = now + delay, None
+        self._event(
+            c,
+            logging.WARNING,
+            f"{c.name} {why}; restart {len(c.restarts)}/{p.max_restarts} in {delay:.1f} s",
+        )
+
+    def _health(self) -> dict[int, float]:
+        """Pid -> monotonic time, for every instance that answered health just now."""
+        assert self._session is not None
+        presence = presence_of(self._session)
+        names = ["router", *self.services] if self.start_router else list(self.services)
+        jobs = []
+        for name in names:
+            for inst in presence.instances(name) or presence.refresh(name, timeout=0.5):
+                key = keys.instance_key(name, inst, keys.HEALTH)
+                jobs.append(
+                    self._pool.submit(
+                        call,
+                        self._session,
+                        key,
+                        None,
+                        HealthReply,
+                        timeout=self.policy.health_timeout,
+                    )
+                )
+        answered: dict[int, float] = {}
+        for j in jobs:
+            with contextlib.suppress(BusError):
+                answered[j.result().pid] = time.monotonic()
+        return answered
+
+    def supervise(self) -> None:
+        """One round: restart what crashed (after its backoff), kill and restart what hung."""
+        now = time.monotonic()
+        for c in self.children:
+            if c.gave_up:
+                continue
+            if c.proc is not None and c.proc.poll() is not None:
+                self._schedule_restart(
+                    c, f"(pid {c.proc.pid}) exited with code {c.proc.returncode}"
+                )
+            elif c.proc is None and c.due is not None and now >= c.due:
+                self._spawn(c)
+                if c.name == "router":
+                    try:
+                        _wait_port(self.endpoint, 10.0)
+                    except BusError as err:  # judged as a crash on the next round
+                        log.warning("router restart: %s", err.message)
+        if self.policy.hung_after <= 0 or now < self._next_health or self._session is None:
+            return
+        self._next_health = now + self.policy.health_period
+        answered = self._health()
+        now = time.monotonic()
+        for c in self.children:
+            if c.pid is not None and c.pid in answered:
+                c.last_ok = answered[c.pid]
+        router_down = self.start_router and self.child("router").pid not in answered
+        for c in self.children:
+            if c.pid is None:
+                continue
+            if c.name != "router" and router_down:
+                if c.last_ok:  # nobody can answer while the router is down: not their fault
+                    c.last_ok = now
+                continue
+            since = now - (c.last_ok or c.started)
+            limit = self.policy.hung_after if c.last_ok else self.startup_timeout
+            if since > limit:
+                pid = c.pid
+                self._event(
+                    c,
+                    logging.WARNING,
+                    f"{c.name} (pid {pid}) hung: no health answer for {since:.1f} s; killing it",
+                )
+                os.kill(pid, signal.SIGKILL)
+                c.proc.wait()
+                self._schedule_restart(c, f"(pid {pid}) was hung and killed")
+
+    def status(self) -> dict:
+        """Each child: running pid, restarts, whether it was given up, and its events."""
+        return {
+            c.name: {
+                "pid": c.pid,
+                "restarts": len(c.restarts),
+                "gave_up": c.gave_up,
+                "events": list(c.events),
+            }
+            for c in self.children
+        }
 
     def stop(self, grace: float = 5.0) -> None:
         """SIGTERM every process (newest first), SIGKILL what is left after ``grace`` s."""
-        for _name, proc in reversed(self.procs):
-            if proc.poll() is None:
-                proc.send_signal(signal.SIGTERM)
+        if self._session is not None:
+            self._session.close()
+            self._session = None
+        self._pool.shutdown(wait=False, cancel_futures=True)
+        running = [c for c in reversed(self.children) if c.proc is not None]
+        for c in running:
+            if c.proc.poll() is None:
+                with contextlib.suppress(ProcessLookupError):
+                    os.kill(c.proc.pid, signal.SIGCONT)  # a frozen child cannot take SIGTERM
+                c.proc.send_signal(signal.SIGTERM)
         deadline = time.monotonic() + grace
-        for name, proc in reversed(self.procs):
+        for c in running:
             try:
-                proc.wait(timeout=max(0.1, deadline - time.monotonic()))
+                c.proc.wait(timeout=max(0.1, deadline - time.monotonic()))
             except subprocess.TimeoutExpired:
-                log.warning("%s (pid %d) ignored SIGTERM; killing", name, proc.pid)
-                proc.kill()
-                proc.wait()
-        self.procs.clear()
+                log.warning("%s (pid %d) ignored SIGTERM; killing", c.name, c.proc.pid)
+                c.proc.kill()
+                c.proc.wait()
+        self.children.clear()
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -168,6 +355,17 @@ def main(argv: list[str] | None = None) -> int:
         "--timeout", type=float, default=90.0, help="seconds to wait for each service"
     )
     parser.add_argument(
+        "--max-restarts", type=int, default=5, help="restarts per service within --restart-window"
+    )
+    parser.add_argument("--restart-window", type=float, default=120.0, metavar="S")
+    parser.add_argument(
+        "--hung-after",
+        type=float,
+        default=8.0,
+        metavar="S",
+        help="kill and restart a service whose health query went unanswered for S s (0: never)",
+    )
+    parser.add_argument(
         "--then",
         default=None,
         metavar="CMD",
@@ -179,8 +377,16 @@ def main(argv: list[str] | None = None) -> int:
     unknown = sorted(set(services) - set(dict(SERVICES)))
     if unknown:
         parser.error(f"unknown services: {', '.join(unknown)} (known: {', '.join(dict(SERVICES))})")
+    policy = Policy(
+        max_restarts=args.max_restarts, window=args.restart_window, hung_after=args.hung_after
+    )
     stack = Stack(
-        args.listen, services, {"sim": args.sim_args.split()}, not args.no_router, args.log_dir
+        args.listen,
+        services,
+        {"sim": args.sim_args.split()},
+        not args.no_router,
+        args.log_dir,
+        policy,
     )
     stop = threading.Event()
 
@@ -197,14 +403,15 @@ def main(argv: list[str] | None = None) -> int:
             env = dict(os.environ, GRASP_ZENOH_CONNECT=args.listen)
             child = subprocess.Popen(args.then, shell=True, env=env)
             while child.poll() is None and not stop.is_set():
+                stack.supervise()
                 time.sleep(0.1)
             if child.poll() is None:
                 child.terminate()
                 child.wait()
             code = child.returncode
         else:
-            while not stop.wait(0.5):
-                stack.check()
+            while not stop.wait(0.2):
+                stack.supervise()
     except BusError as err:
         log.error("%s", err)
         code = 1

@@ -69,9 +69,7 @@ def test_errors_are_replies_and_service_keeps_serving(served, session, key, payl
         call(session, key, _req("open"), GripperReply, timeout=3, payload=payload)
     assert e.value.code == code and text in e.value.message
     assert "grasp-testsvc" in e.value.message
-    assert (
-        call(session, _key("gripper"), _req("open"), GripperReply).opening == 0.05
-    )
+    assert call(session, _key("gripper"), _req("open"), GripperReply).opening == 0.05
 
 
 def test_timeout_is_a_failure(served, session):

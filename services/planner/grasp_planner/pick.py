@@ -15,7 +15,7 @@ import math
 import threading
 import time
 from collections.abc import Iterator
-from contextlib import contextmanager
+from contextlib import contextmanager, suppress
 
 import numpy as np
 import zenoh
@@ -42,12 +42,14 @@ from grasp_bus.messages import (
     GripperReply,
     GripperRequest,
     Image,
+    PickProgress,
     ResetRequest,
     RobotDescription,
     SceneReply,
     Stage,
     StopReply,
     StopRequest,
+    encode,
 )
 from grasp_bus.motion import MotionCaller
 from grasp_bus.presence import presence_of
@@ -83,6 +85,9 @@ class Picker:
         self.t = timeouts or Timeouts()
         self.speed = speed
         self.motion = MotionCaller(session, owner)
+        self._progress = session.declare_publisher(
+            keys.PLANNER_PROGRESS, congestion_control=zenoh.CongestionControl.DROP
+        )
         self.presence = presence_of(session)
         self._busy = threading.Lock()
         self._current: tuple[str, float] | None = None
@@ -176,23 +181,33 @@ class Picker:
 
         current = {"stage": ""}
 
+        def publish(name: str, event: str, ok: bool = True, dur: float = 0.0, detail: str = ""):
+            msg = PickProgress(
+                object=req.object,
+                stage=name,
+                event=event,
+                ok=ok,
+                duration_s=dur,
+                detail=detail,
+                stamp=time.time(),
+            )
+            with suppress(zenoh.ZError):  # informative only: the result carries the stages too
+                self._progress.put(encode(msg))
+
         @contextmanager
         def stage(name: str) -> Iterator[dict]:
             info = {"detail": ""}
             current["stage"] = name
+            publish(name, "start")
             s0 = time.monotonic()
+            ok = False
             try:
                 yield info
-            except BaseException:
-                stages.append(
-                    Stage(
-                        name=name, duration_s=time.monotonic() - s0, ok=False, detail=info["detail"]
-                    )
-                )
-                raise
-            stages.append(
-                Stage(name=name, duration_s=time.monotonic() - s0, ok=True, detail=info["detail"])
-            )
+                ok = True
+            finally:
+                dur = time.monotonic() - s0
+                stages.append(Stage(name=name, duration_s=dur, ok=ok, detail=info["detail"]))
+                publish(name, "end", ok, dur, info["detail"])
 
         def timed_plan(q0: np.ndarray, q1: np.ndarray) -> Plan:
             p0 = time.perf_counter()

@@ -1,0 +1,401 @@
+"""Faults as they happen: real processes killed (SIGKILL) and frozen (SIGSTOP) mid-motion and
+mid-pick, and what the arm does afterwards, read from the sim itself.
+
+The sim runs in real time here, so a motion takes as long as it would on a robot. The classic
+detector stands in for the Faster R-CNN (the same contract, seconds faster to start).
+"""
+
+import json
+import os
+import signal
+import subprocess
+import sys
+import threading
+import time
+
+import numpy as np
+import pytest
+import zenoh
+
+from grasp_bus import keys
+from grasp_bus.client import call, call_retry
+from grasp_bus.config import make_config
+from grasp_bus.errors import BusError, ErrorCode
+from grasp_bus.messages import (
+    CaptureRequest,
+    Frame,
+    GraspRequest,
+    GraspResult,
+    PickProgress,
+    ResetRequest,
+    RobotState,
+    SceneReply,
+    decode,
+)
+from grasp_bus.testing import Proc, start_router, start_service
+
+PY = sys.executable
+OWNER = os.path.join(os.path.dirname(__file__), "motion_owner.py")
+
+
+class States:
+    """Every RobotState the sim publishes, with the time it arrived."""
+
+    def __init__(self, session):
+        self.items: list[tuple[float, RobotState]] = []
+        self._sub = session.declare_subscriber(keys.SIM_STATE, self._on)
+
+    def _on(self, sample):
+        self.items.append((time.monotonic(), decode(sample.payload.to_bytes(), RobotState)))
+
+    def last(self) -> RobotState:
+        return self.items[-1][1]
+
+    def close(self):
+        self._sub.undeclare()
+
+
+def capture(session) -> Frame:
+    return call_retry(session, keys.SIM_CAPTURE, CaptureRequest(), Frame, timeout=10)
+
+
+def start_owner(endpoint, tmp, seconds=4.0) -> Proc:
+    p = Proc([PY, OWNER, endpoint, str(seconds)], log_path=os.path.join(tmp, "owner.log"))
+    deadline = time.monotonic() + 30
+    while "START" not in p.log():
+        assert p.alive() and time.monotonic() < deadline, p.log()
+        time.sleep(0.05)
+    return p
+
+
+@pytest.fixture
+def rt_sim(tmp_path):
+    """A router and a real-time sim of this test's own (faults here break them)."""
+    endpoint, router = start_router(str(tmp_path / "router.log"))
+    sim = start_service(
+        "grasp_sim.main", endpoint, "sim", ["--rate", "20", "--pace", "realtime"], str(tmp_path)
+    )
+    session = zenoh.open(make_config(connect=[endpoint], connect_timeout=10))
+    call_retry(session, keys.SIM_RESET, ResetRequest(seed=11), SceneReply, timeout=10)
+    states = States(session)
+    yield endpoint, router, sim, session, states
+    states.close()
+    session.close()
+    for p in (sim, router):
+        os.kill(p.pid, signal.SIGCONT) if p.alive() else None
+        p.stop()
+
+
+def _assert_still(session, seconds=1.0, atol=1e-4):
+    q1 = np.array(capture(session).arm_q)
+    time.sleep(seconds)
+    q2 = np.array(capture(session).arm_q)
+    assert np.abs(q2 - q1).max() < atol, f"the arm moved {np.abs(q2 - q1).max():.4f} after the stop"
+    return q2
+
+
+def test_owner_killed_mid_motion_stops_the_arm_at_once(rt_sim, tmp_path):
+    endpoint, _, _, session, states = rt_sim
+    q0 = np.array(capture(session).arm_q)
+    owner = start_owner(endpoint, str(tmp_path))
+    time.sleep(1.2)
+    os.kill(owner.pid, signal.SIGKILL)
+    killed = time.monotonic()
+    time.sleep(0.3)
+    q = _assert_still(session)
+    assert np.abs(q - q0).max() > 0.02, "the motion never started"
+    assert np.abs(q - q0).max() < 0.5, "the motion ran to its end although its owner died"
+    st = states.last()
+    assert "went away" in st.fault or "no heartbeat" in st.fault, st.fault
+    stop_t = next(t for t, s in states.items if s.fault)
+    assert stop_t - killed < 1.2, f"the sim stopped {stop_t - killed:.2f} s after the kill"
+    owner.stop()
+
+
+def test_owner_frozen_mid_motion_stops_on_missing_heartbeats(rt_sim, tmp_path):
+    endpoint, _, _, session, states = rt_sim
+    owner = start_owner(endpoint, str(tmp_path))
+    time.sleep(1.0)
+    os.kill(owner.pid, signal.SIGSTOP)
+    frozen = time.monotonic()
+    try:
+        deadline = time.monotonic() + 5
+        while not states.last().fault:
+            assert time.monotonic() < deadline, "the sim kept moving for a frozen owner"
+            time.sleep(0.05)
+        assert time.monotonic() - frozen < 2.0
+        assert "no heartbeat" in states.last().fault, states.last().fault
+        _assert_still(session)
+    finally:
+        os.kill(owner.pid, signal.SIGCONT)
+    owner.proc.wait(timeout=20)
+    assert "FAILED failed" in owner.log() and "stopped after" in owner.log(), owner.log()
+    _assert_still(session, 0.5)
+
+
+def test_frozen_sim_does_not_finish_the_motion_when_resumed(rt_sim, tmp_path):
+    endpoint, _, sim, session, states = rt_sim
+    owner = start_owner(endpoint, str(tmp_path), seconds=5.0)
+    time.sleep(1.0)
+    os.kill(sim.pid, signal.SIGSTOP)
+    frozen = time.monotonic()
+    before = states.last()
+    try:
+        owner.proc.wait(timeout=12)  # its call fails when the sim's lease lapses
+        failed_after = time.monotonic() - frozen
+        assert "FAILED no_reply" in owner.log() and "grasp-sim" in owner.log(), owner.log()
+        assert failed_after < 6, f"the owner learned of the frozen sim after {failed_after:.1f} s"
+        time.sleep(max(0.0, 8 - (time.monotonic() - frozen)))
+    finally:
+        os.kill(sim.pid, signal.SIGCONT)
+    time.sleep(1.0)
+    after = capture(session)
+    # no burst of the remaining 4 s of trajectory after the resume: at most one state period
+    assert after.sim_time - before.sim_time < 0.1, (before.sim_time, after.sim_time)
+    assert np.abs(np.array(after.arm_q) - np.array(before.q)).max() < 0.03
+    fault = next(s.fault for _, s in reversed(states.items) if s.fault)
+    assert "behind its schedule" in fault or "no heartbeat" in fault or "went away" in fault, fault
+    _assert_still(session)
+
+
+def test_router_killed_mid_motion_stops_the_arm_and_the_sim_rejoins(rt_sim, tmp_path):
+    endpoint, router, sim, session, states = rt_sim
+    owner = start_owner(endpoint, str(tmp_path))
+    time.sleep(1.0)
+    before = states.last()
+    os.kill(router.pid, signal.SIGKILL)
+    router.proc.wait()
+    time.sleep(2.0)
+    port = int(endpoint.rsplit(":", 1)[1])
+    new_router = Proc(
+        [PY, "-m", "grasp_bus.router", "-l", endpoint], log_path=str(tmp_path / "router2.log")
+    )
+    try:
+        from grasp_bus.testing import wait_port
+
+        wait_port(port)
+        after = None
+        deadline = time.monotonic() + 20
+        while after is None:
+            try:
+                after = call(session, keys.SIM_CAPTURE, CaptureRequest(), Frame, timeout=2)
+            except BusError:
+                assert time.monotonic() < deadline, "the sim did not rejoin the restarted router"
+                time.sleep(0.3)
+        assert after.sim_time - before.sim_time < 0.2, "the arm went on moving without a router"
+        assert sim.alive()
+        _assert_still(session)
+    finally:
+        new_router.stop()
+        owner.stop()
+
+
+# --- whole picks ------------------------------------------------------------------------------
+
+
+class PickStack:
+    """Router, real-time sim, classic detector(s), angle and planner: each stopped by pid."""
+
+    def __init__(self, tmp, detectors=1):
+        self.tmp = str(tmp)
+        self.endpoint, self.router = start_router(os.path.join(self.tmp, "router.log"))
+        self.sim = start_service(
+            "grasp_sim.main", self.endpoint, "sim", ["--rate", "5", "--pace", "realtime"], self.tmp
+        )
+        self.detectors = [self.start_detector() for _ in range(detectors)]
+        self.angle = start_service("grasp_angle.main", self.endpoint, "angle", [], self.tmp)
+        self.planner = start_service("grasp_planner.main", self.endpoint, "planner", [], self.tmp)
+        self.session = zenoh.open(make_config(connect=[self.endpoint], connect_timeout=10))
+
+    def start_detector(self):
+        return start_service(
+            "grasp_detector.main", self.endpoint, "detector", ["--model", "classic"], self.tmp
+        )
+
+    def procs(self):
+        return [self.planner, self.angle, *self.detectors, self.sim, self.router]
+
+    def close(self):
+        self.session.close()
+        for p in self.procs():
+            if p.alive():
+                os.kill(p.pid, signal.SIGCONT)
+            p.stop()
+
+    def reset(self, seed):
+        call_retry(self.session, keys.SIM_RESET, ResetRequest(seed=seed), SceneReply, timeout=10)
+
+    def cli(self, *args, timeout=120):
+        return subprocess.Popen(
+            [PY, "-m", "grasp_operator", "-e", self.endpoint, "--json", *args],
+            stdout=subprocess.PIPE,
+            stderr=subprocess.PIPE,
+            text=True,
+        )
+
+
+@pytest.fixture
+def pick_stack(tmp_path):
+    s = PickStack(tmp_path)
+    yield s
+    s.close()
+
+
+def _wait_stage(session, name, timeout=60):
+    seen = threading.Event()
+
+    def on(sample):
+        p = decode(sample.payload.to_bytes(), PickProgress)
+        if p.stage == name and p.event == "start":
+            seen.set()
+
+    sub = session.declare_subscriber(keys.PLANNER_PROGRESS, on)
+    try:
+        return seen.wait(timeout)
+    finally:
+        sub.undeclare()
+
+
+def test_sim_killed_during_place_is_never_a_success(pick_stack):
+    s = pick_stack
+    s.reset(3101)
+    cli = s.cli("pick", "cylinder")  # place_back by default
+    assert _wait_stage(s.session, "place"), "the pick never reached the place stage"
+    time.sleep(0.3)  # the arm is putting the object down
+    os.kill(s.sim.pid, signal.SIGKILL)
+    killed = time.monotonic()
+    out, err = cli.communicate(timeout=30)
+    assert time.monotonic() - killed < 10
+    assert cli.returncode == 1, (out, err)
+    res = json.loads(out)
+    assert res["success"] is False and res["error"]["stage"] == "place", res
+    assert res["error"]["service"] == "grasp-sim" and "went away" in res["error"]["message"]
+    assert res["stages"][-1]["name"] == "place" and not res["stages"][-1]["ok"]
+    assert "stage place" in err
+
+
+def test_planner_frozen_mid_pick_fails_fast_and_the_arm_never_moves_again(pick_stack):
+    s = pick_stack
+    s.reset(3102)
+    cli = s.cli("pick", "parallelepiped")
+    time.sleep(2.5)
+    os.kill(s.planner.pid, signal.SIGSTOP)
+    frozen = time.monotonic()
+    try:
+        out, err = cli.communicate(timeout=30)
+        returned = time.monotonic()
+        assert returned - frozen < 10, f"the CLI returned {returned - frozen:.1f} s after the fault"
+        assert cli.returncode == 3 and "grasp-planner" in err and "went away" in err, err
+        q_ret = np.array(capture(s.session).arm_q)
+        time.sleep(max(0.0, 8 - (time.monotonic() - frozen)))
+    finally:
+        os.kill(s.planner.pid, signal.SIGCONT)
+    time.sleep(3.0)  # the resumed planner must not move the arm for a requester that left
+    q_end = np.array(capture(s.session).arm_q)
+    assert np.abs(q_end - q_ret).max() <= 0.01, np.abs(q_end - q_ret).max()
+    # and the stack is usable again without help
+    s.reset(3103)
+    r = subprocess.run(
+        [PY, "-m", "grasp_operator", "-e", s.endpoint, "pick", "toroid"],
+        capture_output=True,
+        text=True,
+        timeout=120,
+    )
+    assert r.returncode == 0, r.stderr
+
+
+def test_status_tells_alive_hung_and_absent(pick_stack):
+    s = pick_stack
+
+    def status():
+        r = subprocess.run(
+            [PY, "-m", "grasp_operator", "-e", s.endpoint, "--json", "status"],
+            capture_output=True,
+            text=True,
+            timeout=60,
+        )
+        return r.returncode, json.loads(r.stdout)
+
+    code, st = status()
+    assert code == 0 and st["ok"], st
+    assert all(st[n]["state"] == "alive" for n in keys.NEEDED) and st["router"]["state"] == "alive"
+    det = s.detectors[0]
+    os.kill(det.pid, signal.SIGSTOP)
+    try:
+        code, st = status()  # within the lease: the token is there, health goes unanswered
+        assert code == 1 and st["detector"]["state"] == "hung", st
+        assert st["sim"]["state"] == "alive"
+    finally:
+        os.kill(det.pid, signal.SIGKILL)
+        det.proc.wait()
+    time.sleep(0.5)
+    code, st = status()
+    assert code == 1 and st["detector"]["state"] == "absent", st
+
+
+def test_one_frozen_detector_replica_costs_at_most_one_retry(tmp_path):
+    s = PickStack(tmp_path, detectors=2)
+    try:
+        frame = capture(s.session)
+        from grasp_bus.messages import DetectReply, DetectRequest, HealthReply
+
+        def answered(p):
+            out = {}
+            for r in s.session.liveliness().get(keys.alive("detector"), timeout=2):
+                if r.ok is None:
+                    continue
+                i = keys.instance_of(str(r.ok.key_expr))
+                h = call(
+                    s.session, keys.instance_key("detector", i, keys.HEALTH), None, HealthReply
+                )
+                out[h.pid] = h.answered
+            return out[p.pid]
+
+        before = [answered(p) for p in s.detectors]
+        for _ in range(6):
+            call(s.session, keys.DETECTOR_DETECT, DetectRequest(image=frame.image), DetectReply)
+        after = [answered(p) for p in s.detectors]
+        work = [a - b - 1 for a, b in zip(after, before, strict=True)]  # minus the health query
+        assert sum(work) == 6 and min(work) >= 2, f"queries per replica: {work}"
+        os.kill(s.detectors[0].pid, signal.SIGSTOP)
+        t0 = time.monotonic()
+        for seed in (3201, 3202):
+            s.reset(seed)
+            res = call(
+                s.session,
+                keys.PLANNER_GRASP,
+                GraspRequest(object="toroid", place_back=False),
+                GraspResult,
+                timeout=90,
+            )
+            assert res.success, res.error
+        assert time.monotonic() - t0 < 90
+    finally:
+        s.close()
+
+
+def test_a_200_mb_query_costs_no_service_memory(pick_stack):
+    s = pick_stack
+
+    def rss(pid):
+        with open(f"/proc/{pid}/status") as f:
+            return next(int(line.split()[1]) for line in f if line.startswith("VmRSS")) / 1024
+
+    procs = {"router": s.router, "sim": s.sim, "planner": s.planner, "angle": s.angle}
+    procs["detector"] = s.detectors[0]
+    before = {n: rss(p.pid) for n, p in procs.items()}
+    blob = bytes(200 * 1024 * 1024)
+    for k in (keys.PLANNER_GRASP, keys.SIM_EXECUTE, keys.DETECTOR_DETECT, keys.ANGLE_ESTIMATE):
+        with pytest.raises(BusError) as e:  # the caller's own check: refused before sending
+            call(s.session, k, None, GraspResult, timeout=5, payload=blob)
+        assert e.value.code == ErrorCode.PAYLOAD_TOO_LARGE
+        # and sent raw, as a client that skips the check would: the bus drops it
+        replies = list(s.session.get(k, payload=blob, timeout=5))
+        assert all(r.ok is None for r in replies)
+    time.sleep(1.0)
+    after = {n: rss(p.pid) for n, p in procs.items()}
+    grew = {n: round(after[n] - before[n], 1) for n in procs}
+    assert all(v < 20 for v in grew.values()), f"RSS growth in MB: {grew}"
+    assert all(p.alive() for p in procs.values())
+    s.reset(3301)
+    assert capture(s.session).image.width == 224
