@@ -23,9 +23,12 @@ from grasp_bus.config import make_config
 from grasp_bus.errors import BusError, ErrorCode
 from grasp_bus.messages import (
     CaptureRequest,
+    DetectReply,
+    DetectRequest,
     Frame,
     GraspRequest,
     GraspResult,
+    HealthReply,
     PickProgress,
     ResetRequest,
     RobotState,
@@ -337,9 +340,8 @@ def test_one_frozen_detector_replica_costs_at_most_one_retry(tmp_path):
     s = PickStack(tmp_path, detectors=2)
     try:
         frame = capture(s.session)
-        from grasp_bus.messages import DetectReply, DetectRequest, HealthReply
 
-        def answered(p):
+        def answered():
             out = {}
             for r in s.session.liveliness().get(keys.alive("detector"), timeout=2):
                 if r.ok is None:
@@ -349,13 +351,13 @@ def test_one_frozen_detector_replica_costs_at_most_one_retry(tmp_path):
                     s.session, keys.instance_key("detector", i, keys.HEALTH), None, HealthReply
                 )
                 out[h.pid] = h.answered
-            return out[p.pid]
+            return [out[p.pid] for p in s.detectors]
 
-        before = [answered(p) for p in s.detectors]
+        before = answered()
         for _ in range(6):
             call(s.session, keys.DETECTOR_DETECT, DetectRequest(image=frame.image), DetectReply)
-        after = [answered(p) for p in s.detectors]
-        work = [a - b - 1 for a, b in zip(after, before, strict=True)]  # minus the health query
+        after = answered()
+        work = [a - b - 1 for a, b in zip(after, before, strict=True)]  # minus one health query
         assert sum(work) == 6 and min(work) >= 2, f"queries per replica: {work}"
         os.kill(s.detectors[0].pid, signal.SIGSTOP)
         t0 = time.monotonic()

@@ -16,7 +16,6 @@ from grasp_bus.messages import (
     ExecuteReply,
     ExecuteRequest,
     Frame,
-    GripperReply,
     GripperRequest,
     ResetRequest,
     RobotDescription,
@@ -199,11 +198,7 @@ def test_second_motion_while_busy_is_refused(sim, session, mover):
         lambda s: busy.set() if decode(s.payload.to_bytes(), RobotState).busy else None,
     )
     results = []
-    t = threading.Thread(
-        target=lambda: results.append(
-            mover.execute(req, 60)
-        )
-    )
+    t = threading.Thread(target=lambda: results.append(mover.execute(req, 60)))
     t.start()
     assert busy.wait(20), "the sim never reported busy while executing"
     with pytest.raises(BusError) as e:

@@ -75,7 +75,11 @@ def _query(
         if reply.ok is not None:
             out.ok = reply.ok.payload.to_bytes()
         else:
-            out.err = reply.err.payload.to_bytes()
+            raw = reply.err.payload.to_bytes()
+            if raw == b"Timeout":  # zenoh's own: the get ran out of time
+                out.why = "timeout"
+            else:
+                out.err = raw
         done.set()
 
     cancel = zenoh.CancellationToken()

@@ -7,7 +7,8 @@ retrying the router so a service may start before it (compose starts them in par
 Two defaults are about failure: a 3 s link lease (zenoh's is 10 s), so a frozen or cut-off
 process is dropped, its token withdrawn and its pending queries ended within about 3 s; and
 an rx ``max_message_size`` per process from grasp_bus.limits, so an oversized message is
-refused before it is assembled in memory.
+refused before it is assembled in memory (shared memory off: on one host it would carry
+payloads past that limit).
 """
 
 from __future__ import annotations
@@ -114,6 +115,8 @@ def make_config(
     conf.insert_json5("transport/link/tx/lease", str(LEASE_MS))
     conf.insert_json5("transport/link/tx/keep_alive", str(KEEP_ALIVE))
     conf.insert_json5("transport/link/rx/max_message_size", str(limits.process_limit(process)))
+    # shared memory would carry same-host payloads up to its pool size past max_message_size
+    conf.insert_json5("transport/shared_memory/enabled", "false")
     if mode == "client":
         timeout_ms = -1 if connect_timeout is None else int(connect_timeout * 1000)
         conf.insert_json5("connect/timeout_ms", json.dumps({"client": timeout_ms}))

@@ -66,7 +66,7 @@ def router_filters() -> list[dict]:
             {
                 "id": f"grasp-size-{i}",
                 "messages": ["query"],
-                "flows": ["ingress"],
+                "flows": ["ingress", "egress"],
                 "key_exprs": exprs,
                 "size_limit": size,
             }
@@ -75,7 +75,7 @@ def router_filters() -> list[dict]:
         {
             "id": "grasp-frames",
             "messages": ["put"],
-            "flows": ["ingress"],
+            "flows": ["ingress", "egress"],
             "key_exprs": [keys.SIM_FRAME],
             "size_limit": FRAME + FRAMING,
         }

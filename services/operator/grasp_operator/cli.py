@@ -174,7 +174,12 @@ def _result_dict(res: GraspResult) -> dict:
         ],
         "error": None
         if res.error is None
-        else {"code": res.error.code, "message": res.error.message},
+        else {
+            "code": res.error.code,
+            "message": res.error.message,
+            "stage": res.error.stage,
+            "service": res.error.service,
+        },
         "models": res.models,
     }
 
