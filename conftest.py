@@ -1,3 +1,13 @@
 """Root pytest configuration: the real-router fixtures of grasp_bus.testing for every test."""
 
 pytest_plugins = ["grasp_bus.testing"]
+
+
+def pytest_addoption(parser):
+    parser.addoption(
+        "--cases",
+        type=int,
+        default=300,
+        help="property-based cases over all bus resources in tests/test_properties.py "
+        "(default 300, the CI share; e.g. --cases 10000 for a long run)",
+    )

@@ -111,3 +111,78 @@ def test_stack_stops_everything_on_sigterm(tmp_path):
 def test_cli_rejects_bad_gripper(args, code, text):
     r = _grasp("reset", "--seed", "1", *args, endpoint="tcp/127.0.0.1:1")
     assert r.returncode == code and text in r.stderr
+
+
+def _wait_log(path, pattern, count, proc, timeout=60):
+    deadline = time.monotonic() + timeout
+    while True:
+        text = path.read_text()
+        found = re.findall(pattern, text)
+        if len(found) >= count:
+            return found, text
+        assert proc.poll() is None, text[-3000:]
+        assert time.monotonic() < deadline, f"no {count}x {pattern!r}:\n{text[-3000:]}"
+        time.sleep(0.2)
+
+
+def _status_ok(endpoint, timeout=30):
+    deadline = time.monotonic() + timeout
+    while True:
+        r = _grasp("--json", "status", "--need", "sim", endpoint=endpoint, timeout=30)
+        if r.returncode == 0:
+            return json.loads(r.stdout)
+        assert time.monotonic() < deadline, r.stdout + r.stderr
+        time.sleep(0.5)
+
+
+def test_stack_heals_a_crash_a_hang_and_a_dead_router(tmp_path):
+    endpoint = f"tcp/127.0.0.1:{free_port()}"
+    path = tmp_path / "stack.log"
+    log = open(path, "w+")  # noqa: SIM115 (closed in finally)
+    proc = subprocess.Popen(
+        [PY, "-m", "grasp_bus.stack", "-l", endpoint, "--services", "sim", "--hung-after", "3"],
+        stdout=log,
+        stderr=subprocess.STDOUT,
+        start_new_session=True,
+    )
+    pids = []
+    try:
+        _wait_log(path, r"stack ready", 1, proc, timeout=120)
+        sims, _ = _wait_log(path, r"started sim \(pid (\d+)\)", 1, proc)
+        pids += [int(p) for p in sims]
+        os.kill(pids[0], signal.SIGKILL)  # a crash: restarted with backoff
+        sims, text = _wait_log(path, r"started sim \(pid (\d+)\)", 2, proc)
+        assert "exited with code -9; restart 1/5" in text
+        first = _status_ok(endpoint)
+        pids.append(int(sims[1]))
+        _wait_log(path, rf"sim \(pid {pids[1]}\) healthy", 1, proc)  # the stack watches it
+        os.kill(pids[1], signal.SIGSTOP)  # a hang: killed and restarted
+        sims, text = _wait_log(path, r"started sim \(pid (\d+)\)", 3, proc)
+        assert f"sim (pid {pids[1]}) hung: no health answer" in text
+        pids.append(int(sims[2]))
+        second = _status_ok(endpoint)
+        assert (
+            second["sim"]["instances"][0]["pid"] == pids[2] != first["sim"]["instances"][0]["pid"]
+        )
+        _wait_log(path, rf"sim \(pid {pids[2]}\) healthy", 1, proc)
+        routers, _ = _wait_log(path, r"started router \(pid (\d+)\)", 1, proc)
+        os.kill(int(routers[0]), signal.SIGKILL)  # the router: restarted; the sim rejoins
+        pids.append(int(routers[0]))
+        _wait_log(path, r"started router \(pid (\d+)\)", 2, proc)
+        third = _status_ok(endpoint)
+        assert third["sim"]["instances"][0]["pid"] == pids[2], "the sim was restarted needlessly"
+        assert proc.poll() is None, "the stack stopped instead of healing"
+        proc.send_signal(signal.SIGTERM)
+        assert proc.wait(timeout=30) == 0
+        found, text = _wait_log(
+            path, r"started \w+ \(pid (\d+)\)", 1, proc=subprocess.Popen(["true"])
+        )
+        assert not any(_pid_alive(int(p)) for p in found), text[-2000:]
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+            proc.wait()
+        for p in pids:
+            if _pid_alive(p):
+                os.kill(p, signal.SIGKILL)
+        log.close()

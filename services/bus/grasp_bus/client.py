@@ -104,8 +104,11 @@ def _query(
         cancel.cancel()
         if not out.why:
             out.why = "timeout" if time.monotonic() >= deadline - 0.05 else "zero"
-            if out.why == "zero" and presence is not None and not presence.is_alive(token):
-                out.why = "vanished"
+        if out.why == "zero" and presence is not None:
+            # the router ends a query when it drops the instance; the token's removal may
+            # reach us a moment later: give it that moment, to say what really happened
+            gone = presence.wait_gone(token, timeout=0.5)
+            out.why = "vanished" if gone else "zero"
     return out
 
 
@@ -159,8 +162,8 @@ def _no_reply_error(
     if out.why == "timeout":
         return BusError(
             ErrorCode.TIMEOUT,
-            f"{who} did not answer {resource} within {waited:.1f} s (hung or overloaded; "
-            "`grasp status` shows hung services)",
+            f"{who} did not answer {resource} within {waited:.1f} s (hung, overloaded or cut "
+            "off; `grasp status` shows hung services)",
             service=name,
         )
     return BusError(
@@ -210,7 +213,8 @@ def call(
             for inst in _order(service, insts)
         ]
     if not targets:
-        targets = [(key, "", None)]
+        inst = key.split("/@", 1)[1].split("/", 1)[0] if "/@" in key else ""
+        targets = [(key, inst, None)]
     if retry is None:
         retry = resource in IDEMPOTENT
     tries = targets[: 2 if retry else 1]
@@ -224,10 +228,12 @@ def call(
             raise _error_from_reply(key, out.err, name)
         if inst:
             mark_suspect(inst)
+            if out.why == "zero" and token:
+                presence_of(session).forget(token)  # nothing serves it: a stale token
         err = _no_reply_error(session, service, resource, inst, out, time.monotonic() - start)
         if err.service == "router":
             break
-    nobody = len(targets) == 1 and targets[0][1] == "" and service
+    nobody = not direct and len(targets) == 1 and targets[0][1] == "" and service
     if err is not None and nobody and err.code == ErrorCode.NO_REPLY and err.service != "router":
         err = BusError(
             ErrorCode.NO_REPLY,

@@ -32,9 +32,22 @@ class Presence:
         self._gone: dict[str, float] = {}  # token key -> monotonic time it went
         self._listeners: list[Callable[[str], None]] = []
         self._changed = threading.Condition(self._lock)
-        self._sub = session.liveliness().declare_subscriber(
-            ALL_TOKENS, self._on_sample, history=True
-        )
+        # Live changes first, then the tokens present now: a token that went in between is
+        # not brought back by the (later) answer, as history=True could.
+        self._sub = session.liveliness().declare_subscriber(ALL_TOKENS, self._on_sample)
+        self._seed()
+
+    def _seed(self, timeout: float = 2.0) -> None:
+        try:
+            replies = self.session.liveliness().get(ALL_TOKENS, timeout=timeout)
+            found = [str(r.ok.key_expr) for r in replies if r.ok is not None]
+        except zenoh.ZError:
+            return
+        now = time.monotonic()
+        with self._lock:
+            for k in found:
+                if k not in self._gone:
+                    self._live.setdefault(k, now)
 
     def _on_sample(self, sample: zenoh.Sample) -> None:
         key = str(sample.key_expr)
@@ -81,6 +94,17 @@ class Presence:
                     return missing
                 self._changed.wait(left)
 
+    def wait_gone(self, token: str, timeout: float) -> bool:
+        """Wait up to ``timeout`` s for a token to go; whether it is gone."""
+        deadline = time.monotonic() + timeout
+        with self._lock:
+            while token in self._live:
+                left = deadline - time.monotonic()
+                if left <= 0:
+                    return False
+                self._changed.wait(left)
+            return True
+
     def instances(self, service: str, kind: str = "alive") -> list[str]:
         """Instance ids of a service holding ``alive`` (or ``stream``) tokens, sorted."""
         prefix = f"{keys.PREFIX}/{service}/{keys.VERSION}/{kind}/"
@@ -95,10 +119,19 @@ class Presence:
         except zenoh.ZError:
             found = []
         now = time.monotonic()
+        prefix = f"{keys.PREFIX}/{service}/{keys.VERSION}/alive/"
         with self._lock:
+            for k in [k for k in self._live if k.startswith(prefix) and k not in found]:
+                del self._live[k]  # the router no longer has it
             for k in found:
                 self._live.setdefault(k, now)
         return self.instances(service)
+
+    def forget(self, token: str) -> None:
+        """Drop a token nobody answers for (a query to it found no queryable)."""
+        with self._lock:
+            if self._live.pop(token, None) is not None:
+                self._gone[token] = time.monotonic()
 
     def close(self) -> None:
         """Stop watching."""

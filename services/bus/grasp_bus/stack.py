@@ -11,6 +11,7 @@ from __future__ import annotations
 
 import argparse
 import contextlib
+import faulthandler
 import importlib.util
 import logging
 import os
@@ -227,7 +228,7 @@ class Stack:
         names = ["router", *self.services] if self.start_router else list(self.services)
         jobs = []
         for name in names:
-            for inst in presence.instances(name) or presence.refresh(name, timeout=0.5):
+            for inst in presence.refresh(name, timeout=0.5):  # asked of the router each round
                 key = keys.instance_key(name, inst, keys.HEALTH)
                 jobs.append(
                     self._pool.submit(
@@ -241,8 +242,10 @@ class Stack:
                 )
         answered: dict[int, float] = {}
         for j in jobs:
-            with contextlib.suppress(BusError):
+            try:
                 answered[j.result().pid] = time.monotonic()
+            except BusError as err:
+                log.debug("health: %s", err.message)
         return answered
 
     def supervise(self) -> None:
@@ -267,8 +270,16 @@ class Stack:
         self._next_health = now + self.policy.health_period
         answered = self._health()
         now = time.monotonic()
+        log.debug("health answered by pids %s", sorted(answered))
         for c in self.children:
             if c.pid is not None and c.pid in answered:
+                if not c.last_ok:
+                    self._event(
+                        c,
+                        logging.INFO,
+                        f"{c.name} (pid {c.pid}) healthy {answered[c.pid] - c.started:.1f} s "
+                        "after its start",
+                    )
                 c.last_ok = answered[c.pid]
         router_down = self.start_router and self.child("router").pid not in answered
         for c in self.children:
@@ -373,6 +384,7 @@ def main(argv: list[str] | None = None) -> int:
     )
     args = parser.parse_args(argv)
     setup_logging()
+    faulthandler.register(signal.SIGUSR1, all_threads=True)  # `kill -USR1` dumps every thread
     services = args.services.split(",") if args.services else installed_services()
     unknown = sorted(set(services) - set(dict(SERVICES)))
     if unknown:
