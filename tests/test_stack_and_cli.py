@@ -182,7 +182,8 @@ def test_stack_heals_a_crash_a_hang_and_a_dead_router(tmp_path):
         if proc.poll() is None:
             proc.kill()
             proc.wait()
-        for p in pids:
+        started = [int(p) for p in re.findall(r"started \w+ \(pid (\d+)\)", path.read_text())]
+        for p in set(pids + started):
             if _pid_alive(p):
                 os.kill(p, signal.SIGKILL)
         log.close()

@@ -65,5 +65,5 @@ def test_jpeg_crops(est):
     good = Image(width=60, height=60, encoding="jpeg", data=buf.tobytes())
     assert 0 <= est.estimate(AngleRequest(image=good)).angle_deg < 180
     lying = Image(width=50, height=50, encoding="jpeg", data=buf.tobytes())
-    with pytest.raises(BusError, match="image says 50x50 but its jpeg data decodes to 60x60"):
+    with pytest.raises(BusError, match="JPEG header says 60x60 but the image says 50x50"):
         est.estimate(AngleRequest(image=lying))

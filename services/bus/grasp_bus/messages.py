@@ -77,6 +77,41 @@ def _nonfinite_path(value: Any, path: str) -> str | None:
 # --- images and cameras -----------------------------------------------------------------
 
 
+_SOF = {0xC0, 0xC1, 0xC2, 0xC3, 0xC5, 0xC6, 0xC7, 0xC9, 0xCA, 0xCB, 0xCD, 0xCE, 0xCF}
+
+
+def jpeg_size(data: bytes) -> tuple[int, int]:
+    """(width, height) from a JPEG's frame header, so nothing is decoded that is not wanted.
+
+    A JPEG claiming 30000x30000 pixels in 1.5 KB would otherwise be decompressed (gigabytes)
+    before any size check could look at it.
+    """
+    if not data.startswith(b"\xff\xd8"):
+        raise _bad("image data is not a JPEG (no SOI marker)")
+    i = 2
+    while i + 4 <= len(data):
+        if data[i] != 0xFF:
+            raise _bad(f"JPEG data does not decode: no marker at byte {i}")
+        marker = data[i + 1]
+        if marker == 0xFF:  # fill byte
+            i += 1
+            continue
+        if marker in (0x01, 0xD8) or 0xD0 <= marker <= 0xD7:
+            i += 2
+            continue
+        seg = int.from_bytes(data[i + 2 : i + 4], "big")
+        if marker in _SOF:
+            if i + 9 > len(data):
+                break
+            h = int.from_bytes(data[i + 5 : i + 7], "big")
+            w = int.from_bytes(data[i + 7 : i + 9], "big")
+            return w, h
+        if marker == 0xDA or seg < 2:  # scan data before any frame header
+            break
+        i += 2 + seg
+    raise _bad("JPEG data does not decode: no frame header (SOF) giving its size")
+
+
 class Image(Message, kw_only=True, forbid_unknown_fields=True):
     """A raw image: row-major bytes, ``rgb8`` (HxWx3), ``mono8`` (HxW) or ``jpeg``."""
 
@@ -92,8 +127,11 @@ class Image(Message, kw_only=True, forbid_unknown_fields=True):
         if not (0 < self.width <= MAX_IMAGE_SIDE and 0 < self.height <= MAX_IMAGE_SIDE):
             raise _bad(f"image size {self.width}x{self.height} outside 1..{MAX_IMAGE_SIDE}")
         if self.encoding == "jpeg":
-            if not self.data.startswith(b"\xff\xd8"):
-                raise _bad("image data is not a JPEG (no SOI marker)")
+            w, h = jpeg_size(self.data)  # from the header, before anything is decoded
+            if (w, h) != (self.width, self.height):
+                raise _bad(
+                    f"the JPEG header says {w}x{h} but the image says {self.width}x{self.height}"
+                )
             return
         channels = 3 if self.encoding == "rgb8" else 1
         expected = self.width * self.height * channels
@@ -109,7 +147,10 @@ class Image(Message, kw_only=True, forbid_unknown_fields=True):
         if self.encoding == "jpeg":
             import cv2
 
-            arr = cv2.imdecode(np.frombuffer(self.data, np.uint8), cv2.IMREAD_COLOR)
+            try:
+                arr = cv2.imdecode(np.frombuffer(self.data, np.uint8), cv2.IMREAD_COLOR)
+            except cv2.error as err:
+                raise _bad(f"JPEG data does not decode: {str(err).strip()[:200]}") from None
             if arr is None:
                 raise _bad("JPEG data does not decode")
             return cv2.cvtColor(arr, cv2.COLOR_BGR2RGB)

@@ -50,6 +50,16 @@ def installed_services() -> list[str]:
     return [name for name, mod in SERVICES if importlib.util.find_spec(mod.split(".")[0])]
 
 
+def _die_with_parent() -> None:
+    """In the child: get SIGTERM when the stack dies, even by SIGKILL (Linux prctl)."""
+    try:
+        import ctypes
+
+        ctypes.CDLL("libc.so.6", use_errno=True).prctl(1, signal.SIGTERM)  # PR_SET_PDEATHSIG
+    except (OSError, AttributeError):
+        pass  # not Linux: children outlive a killed stack, as before
+
+
 def _port_of(endpoint: str) -> tuple[str, int]:
     hostport = endpoint.split("/", 1)[1]
     host, _, port = hostport.rpartition(":")
@@ -120,8 +130,17 @@ class Stack:
         start_router: bool = True,
         log_dir: str | None = None,
         policy: Policy | None = None,
+        wrap: dict[str, list[str]] | None = None,
+        extra_listen: list[str] | None = None,
     ) -> None:
+        """Processes to run; nothing starts before start().
+
+        ``wrap[name]`` prefixes a service's command (e.g. ``ip netns exec NS``) and
+        ``extra_listen`` adds router endpoints (host addresses, same port).
+        """
         self.endpoint = endpoint
+        self.wrap = wrap or {}
+        self.extra_listen = extra_listen or []
         self.services = services
         self.service_args = service_args
         self.start_router = start_router
@@ -152,7 +171,11 @@ class Stack:
             os.makedirs(self.log_dir, exist_ok=True)
             out = open(os.path.join(self.log_dir, f"{c.name}.log"), "ab")  # noqa: SIM115
         c.proc = subprocess.Popen(
-            c.argv, stdout=out, stderr=subprocess.STDOUT if out else None, start_new_session=True
+            c.argv,
+            stdout=out,
+            stderr=subprocess.STDOUT if out else None,
+            start_new_session=True,
+            preexec_fn=_die_with_parent,
         )
         if out is not None:
             out.close()  # the child has its own descriptor
@@ -164,14 +187,27 @@ class Stack:
         self.startup_timeout = max(timeout, 30.0)
         py = sys.executable
         if self.start_router:
+            port = self.endpoint.rsplit(":", 1)[1]
+            extra = [a for host in self.extra_listen for a in ("-l", f"tcp/{host}:{port}")]
             self.children.append(
-                Child("router", [py, "-m", "grasp_bus.router", "-l", self.endpoint])
+                Child("router", [py, "-m", "grasp_bus.router", "-l", self.endpoint, *extra])
             )
             self._spawn(self.children[-1])
             _wait_port(self.endpoint, timeout)
         mods = dict(SERVICES)
         for name in self.services:
-            argv = [py, "-m", mods[name], "-e", self.endpoint, *self.service_args.get(name, [])]
+            endpoint = self.endpoint
+            if name in self.wrap and self.extra_listen:  # behind its own link: the far address
+                endpoint = f"tcp/{self.extra_listen[0]}:{self.endpoint.rsplit(':', 1)[1]}"
+            argv = [
+                *self.wrap.get(name, []),
+                py,
+                "-m",
+                mods[name],
+                "-e",
+                endpoint,
+                *self.service_args.get(name, []),
+            ]
             self.children.append(Child(name, argv))
             self._spawn(self.children[-1])
         self._session = zenoh.open(make_config(connect=[self.endpoint], connect_timeout=timeout))

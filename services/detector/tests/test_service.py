@@ -139,7 +139,7 @@ def test_jpeg_of_wrong_size_is_refused():
     import cv2
 
     ok, buf = cv2.imencode(".jpg", np.zeros((50, 80, 3), np.uint8))
-    with pytest.raises(BusError, match="decodes to 80x50"):
+    with pytest.raises(BusError, match="JPEG header says 80x50 but the image says 224x224"):
         image_array(Image(width=224, height=224, encoding="jpeg", data=buf.tobytes()))
 
 

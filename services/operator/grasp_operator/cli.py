@@ -233,7 +233,11 @@ def cmd_retrain(session: zenoh.Session, args: argparse.Namespace) -> dict:
 
 
 def cmd_bench(args: argparse.Namespace) -> dict:
-    """Seeded picks of every object with every gripper (see grasp_operator.bench)."""
+    """Seeded picks (grasp_operator.bench) or the fault matrix (grasp_operator.faults)."""
+    if args.what == "faults":
+        from grasp_operator.faults import bench_faults
+
+        return bench_faults(args)
     from grasp_operator.bench import bench_pick
 
     return bench_pick(args)
@@ -305,11 +309,35 @@ def build_parser() -> argparse.ArgumentParser:
     )
     t.set_defaults(fn=cmd_retrain)
     b = sub.add_parser("bench", help="benchmarks against the stack (starts one if none runs)")
-    b.add_argument("what", choices=["pick"])
+    b.add_argument("what", choices=["pick", "faults"])
     b.add_argument("--episodes-per-case", type=int, default=5)
     b.add_argument("--seed", type=int, default=1000, help="held-out scene seeds start here")
     b.add_argument("--pick-timeout", type=float, default=120.0)
     b.add_argument("--no-progress", action="store_true")
+    f = b.add_argument_group("faults (grasp bench faults)")
+    f.add_argument("--at", type=float, default=2.5, help="seconds into the pick to inject")
+    f.add_argument("--resume-after", type=float, default=20.0, help="SIGCONT after S s")
+    f.add_argument("--targets", default=None, help="comma-separated (default: all five)")
+    f.add_argument("--signals", default=None, help="KILL,STOP (default: both)")
+    f.add_argument("--detector", choices=["faster-rcnn", "classic"], default="faster-rcnn")
+    f.add_argument(
+        "--hung-after",
+        type=float,
+        default=30.0,
+        help="the bench stack's hung timeout (longer than --resume-after, so resumes happen)",
+    )
+    f.add_argument(
+        "--replica-picks",
+        type=int,
+        default=10,
+        help="picks with one of two detector replicas frozen (0: skip)",
+    )
+    f.add_argument(
+        "--netns",
+        action=argparse.BooleanOptionalAction,
+        default=True,
+        help="also the detector and the sim behind a cut veth link (needs root)",
+    )
     b.set_defaults(fn=cmd_bench)
     for sp in sub.choices.values():  # `grasp pick toroid --json` works as well as `grasp --json`
         sp.add_argument(

@@ -1,0 +1,345 @@
+"""``grasp bench faults``: the fault matrix, run on a stack of its own with real-time pacing.
+
+For each of sim, detector, angle, planner and router, with SIGKILL and with SIGSTOP (resumed
+after ``--resume-after`` s), the fault is injected ``--at`` s into ``grasp pick
+parallelepiped`` (the real CLI, as a subprocess). Recorded per case: whether the CLI
+returned, after how many seconds, its exit code and error; how far the arm moved after the
+CLI returned (largest joint change, rad or m, read from the sim: right after the return,
+then again after the resume); whether the supervised stack healed without help and whether
+the next pick succeeded. Then two detector replicas with one frozen, and, where this machine
+allows network namespaces, the detector and the sim behind a veth link cut for 3 s.
+
+The stack's hung-service timeout defaults to 30 s here (8 s in ``grasp-stack``), so a frozen
+process is resumed before it would be killed and the resume itself is exercised.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import signal
+import subprocess
+import sys
+import tempfile
+import threading
+import time
+from contextlib import suppress
+
+import numpy as np
+import zenoh
+
+from grasp_bus import keys
+from grasp_bus.client import alive_instances, call
+from grasp_bus.config import make_config
+from grasp_bus.errors import BusError
+from grasp_bus.messages import (
+    CaptureRequest,
+    Frame,
+    HealthReply,
+    PickProgress,
+    ResetRequest,
+    RobotState,
+    SceneReply,
+    decode,
+)
+from grasp_bus.stack import Policy, Stack
+from grasp_bus.testing import free_port
+
+TARGETS = ("sim", "detector", "angle", "planner", "router")
+SIGNALS = {"KILL": signal.SIGKILL, "STOP": signal.SIGSTOP}
+HANG_S = 30.0  # a CLI that has not returned this long after the fault is a hang
+
+
+class Watch:
+    """The bench's own view of the bus: robot states (per sim instance) and pick progress."""
+
+    def __init__(self, endpoint: str) -> None:
+        self.session = zenoh.open(make_config(connect=[endpoint], connect_timeout=30))
+        self.states: list[tuple[float, RobotState]] = []
+        self.stages: list[tuple[float, str]] = []
+        self._subs = [
+            self.session.declare_subscriber(keys.SIM_STATE, self._on_state),
+            self.session.declare_subscriber(keys.PLANNER_PROGRESS, self._on_progress),
+        ]
+
+    def _on_state(self, sample: zenoh.Sample) -> None:
+        self.states.append((time.monotonic(), decode(sample.payload.to_bytes(), RobotState)))
+
+    def _on_progress(self, sample: zenoh.Sample) -> None:
+        p = decode(sample.payload.to_bytes(), PickProgress)
+        if p.event == "start":
+            self.stages.append((time.monotonic(), p.stage))
+
+    def arm(self, timeout: float = 2.0) -> tuple[np.ndarray, str] | None:
+        """The arm now (a capture) and the sim instance, or None if the sim cannot answer."""
+        try:
+            f = call(self.session, keys.SIM_CAPTURE, CaptureRequest(), Frame, timeout=timeout)
+        except BusError:
+            return None
+        st = self.states[-1][1] if self.states else None
+        return np.asarray(f.arm_q), (st.instance if st else "")
+
+    def last_state_before(self, t: float) -> RobotState | None:
+        """The last state that arrived before monotonic time ``t``."""
+        before = [s for tt, s in self.states if tt <= t]
+        return before[-1] if before else None
+
+    def stage_at(self, t: float) -> str:
+        """The pick stage running at monotonic time ``t``."""
+        before = [name for tt, name in self.stages if tt <= t]
+        return before[-1] if before else ""
+
+    def close(self) -> None:
+        """Close the session."""
+        for s in self._subs:
+            s.undeclare()
+        self.session.close()
+
+
+def _healthy(session: zenoh.Session, want: dict[str, int], timeout: float) -> float | None:
+    """Seconds until every service has ``want[name]`` instances answering health, or None."""
+    t0 = time.monotonic()
+    while time.monotonic() - t0 < timeout:
+        ok = True
+        for name, n in want.items():
+            answered = 0
+            for k in alive_instances(session, name, timeout=1.0):
+                key = keys.instance_key(name, keys.instance_of(k), keys.HEALTH)
+                with suppress(BusError):
+                    call(session, key, None, HealthReply, timeout=1.5)
+                    answered += 1
+            ok = ok and answered >= n
+        if ok:
+            return time.monotonic() - t0
+        time.sleep(0.5)
+    return None
+
+
+def _cli(endpoint: str, *args: str) -> subprocess.Popen:
+    return subprocess.Popen(
+        [sys.executable, "-m", "grasp_operator", "-e", endpoint, "--json", *args],
+        stdout=subprocess.PIPE,
+        stderr=subprocess.PIPE,
+        text=True,
+    )
+
+
+def _pick(endpoint: str, watch: Watch, seed: int, timeout: float = 120.0) -> tuple[bool, str]:
+    try:
+        call(watch.session, keys.SIM_RESET, ResetRequest(seed=seed), SceneReply, timeout=10)
+    except BusError as err:
+        return False, f"reset: {err.message}"
+    p = _cli(endpoint, "pick", "parallelepiped")
+    try:
+        out, err = p.communicate(timeout=timeout)
+    except subprocess.TimeoutExpired:
+        p.kill()
+        p.communicate()
+        return False, "the pick did not return"
+    return p.returncode == 0, "" if p.returncode == 0 else (err.strip().splitlines() or [""])[-1]
+
+
+class Bench:
+    """One supervised stack and the cases run on it."""
+
+    def __init__(self, args: argparse.Namespace, detectors: int = 1, wrap=None, listen=()):
+        self.args = args
+        self.endpoint = f"tcp/127.0.0.1:{free_port()}"
+        self.log_dir = tempfile.mkdtemp(prefix="grasp-faults-")
+        services = ["sim", *["detector"] * detectors, "angle", "planner"]
+        self.want = {"router": 1, "sim": 1, "detector": detectors, "angle": 1, "planner": 1}
+        self.stack = Stack(
+            self.endpoint,
+            services,
+            {
+                "sim": ["--pace", "realtime", "--rate", "10"],
+                "detector": ["--model", args.detector],
+            },
+            start_router=True,
+            log_dir=self.log_dir,
+            policy=Policy(hung_after=args.hung_after),
+            wrap=wrap or {},
+            extra_listen=list(listen),
+        )
+        self.stack.start(timeout=180)
+        self._stop = threading.Event()
+        self._sup = threading.Thread(target=self._supervise, daemon=True)
+        self._sup.start()
+        self.watch = Watch(self.endpoint)
+        if _healthy(self.watch.session, self.want, 120) is None:
+            raise BusError("timeout", "the fault bench's stack did not become healthy")
+
+    def _supervise(self) -> None:
+        while not self._stop.wait(0.2):
+            self.stack.supervise()
+
+    def pid(self, name: str) -> int:
+        """The current pid of the first child of that name."""
+        c = next(c for c in self.stack.children if c.name == name and c.pid is not None)
+        return c.pid
+
+    def case(self, target: str, sig: str, seed: int, fault=None, resume=None) -> dict:
+        """Inject one fault mid-pick and record what happened (see the module docstring)."""
+        a, w = self.args, self.watch
+        call(w.session, keys.SIM_RESET, ResetRequest(seed=seed), SceneReply, timeout=10)
+        cli = _cli(self.endpoint, "pick", "parallelepiped")
+        time.sleep(a.at)
+        pid = None
+        if fault is None:
+            pid = self.pid(target)
+            os.kill(pid, SIGNALS[sig])
+        else:
+            fault()
+        t_fault = time.monotonic()
+        out = {"target": target, "signal": sig, "stage_at_fault": w.stage_at(t_fault)}
+        try:
+            stdout, stderr = cli.communicate(timeout=HANG_S)
+            returned = True
+        except subprocess.TimeoutExpired:
+            cli.kill()
+            stdout, stderr = cli.communicate()
+            returned = False
+        t_ret = time.monotonic()
+        arm_ret = w.arm(timeout=1.0)  # the arm right after the return, if the sim answers
+        state_ret = w.last_state_before(t_ret)
+        try:
+            res = json.loads(stdout.strip().splitlines()[-1])
+        except (ValueError, IndexError):
+            res = {}
+        out.update(
+            returned=returned,
+            return_s=round(t_ret - t_fault, 3),
+            exit_code=cli.returncode,
+            pick_success=bool(res.get("success")),
+            error=(res.get("error") or {}).get("message")
+            or (stderr.strip().splitlines() or [""])[-1],
+        )
+        if sig == "STOP" or resume is not None:
+            time.sleep(max(0.0, a.resume_after - (time.monotonic() - t_fault)))
+            if resume is not None:
+                resume()
+            else:
+                with suppress(ProcessLookupError):
+                    os.kill(pid, signal.SIGCONT)
+            time.sleep(3.0)
+        else:
+            time.sleep(3.0)
+        heal_s = _healthy(w.session, self.want, 120)
+        arm_end = w.arm(timeout=5.0)
+        out.update(self._motion(arm_ret, state_ret, arm_end))
+        out.update(healed=heal_s is not None, heal_s=None if heal_s is None else round(heal_s, 1))
+        ok, why = _pick(self.endpoint, w, seed + 500)
+        out.update(next_pick_ok=ok, next_pick_error=why)
+        return out
+
+    @staticmethod
+    def _motion(arm_ret, state_ret, arm_end) -> dict:
+        """Largest joint change after the CLI returned, within the same sim instance."""
+        if arm_ret is not None:
+            q_ret, inst_ret = arm_ret
+        elif state_ret is not None:  # the sim could not answer then: its last state before
+            q_ret, inst_ret = np.asarray(state_ret.q), state_ret.instance
+        else:
+            return {"motion_after_return_rad": None, "sim_restarted": None}
+        if arm_end is None:
+            return {"motion_after_return_rad": None, "sim_restarted": None}
+        q_end, inst_end = arm_end
+        same = inst_end == inst_ret
+        moved = float(np.abs(q_end - q_ret).max()) if same else 0.0
+        return {"motion_after_return_rad": round(moved, 5), "sim_restarted": not same}
+
+    def close(self) -> None:
+        """Stop everything this bench started."""
+        self._stop.set()
+        self._sup.join(timeout=5)
+        self.watch.close()
+        self.stack.stop()
+
+
+def _summary(cases: list[dict], replica: dict | None, netns: dict) -> dict:
+    def motion(c):
+        return c["motion_after_return_rad"] or 0.0
+
+    kills = [c for c in cases if c["signal"] == "KILL"]
+    return {
+        "cases": cases,
+        "replicas": replica,
+        "netns": netns,
+        "max_return_s": max(c["return_s"] for c in cases),
+        "max_motion_after_return_rad": max(motion(c) for c in cases),
+        "hangs": sum(not c["returned"] for c in cases),
+        "healed_all": all(c["healed"] for c in cases),
+        "healed_all_kill": all(c["healed"] for c in kills),
+        "next_pick_ok_all": all(c["next_pick_ok"] for c in cases),
+    }
+
+
+def _replicas(args: argparse.Namespace) -> dict:
+    """Two detector replicas, one frozen for the whole run: every pick must still succeed."""
+    b = Bench(args, detectors=2)
+    try:
+        frozen = b.pid("detector")
+        os.kill(frozen, signal.SIGSTOP)
+        results, t0 = [], time.monotonic()
+        for k in range(args.replica_picks):
+            t = time.monotonic()
+            ok, why = _pick(b.endpoint, b.watch, args.seed + 2000 + k)
+            results.append({"ok": ok, "error": why, "seconds": round(time.monotonic() - t, 2)})
+        os.kill(frozen, signal.SIGCONT)
+        return {
+            "picks": len(results),
+            "succeeded": sum(r["ok"] for r in results),
+            "seconds": round(time.monotonic() - t0, 1),
+            "per_pick": results,
+        }
+    finally:
+        b.close()
+
+
+def _netns_cases(args: argparse.Namespace) -> dict:
+    """The detector, then the sim, behind a veth link that is cut for 3 s mid-pick."""
+    from grasp_operator.netns import NetnsLink, available
+
+    ok, why = available()
+    if not ok:
+        return {"available": False, "why": why, "cases": []}
+    out = []
+    for inside in ("detector", "sim"):
+        with NetnsLink() as link:
+            b = None
+            try:
+                b = Bench(args, wrap={inside: link.argv([])}, listen=[link.host_addr])
+                out.append(
+                    b.case(
+                        inside,
+                        "LINK",
+                        args.seed + 3000 + len(out),
+                        fault=link.cut,
+                        resume=lambda link=link: link.restore(),
+                    )
+                )
+            finally:
+                if b is not None:
+                    b.close()
+    return {"available": True, "why": "", "cases": out}
+
+
+def bench_faults(args: argparse.Namespace) -> dict:
+    """Run the whole matrix; every process it started is stopped by pid at the end."""
+    targets = args.targets.split(",") if args.targets else list(TARGETS)
+    sigs = args.signals.split(",") if args.signals else list(SIGNALS)
+    cases = []
+    b = Bench(args)
+    try:
+        for i, target in enumerate(targets):
+            for j, sig in enumerate(sigs):
+                seed = args.seed + 10 * i + j
+                print(f"fault {target} SIG{sig} ...", file=sys.stderr, flush=True)
+                cases.append(b.case(target, sig, seed))
+                print(f"  {json.dumps(cases[-1])}", file=sys.stderr, flush=True)
+    finally:
+        b.close()
+    replica = _replicas(args) if args.replica_picks > 0 else None
+    netns = _netns_cases(args) if args.netns else {"available": None, "why": "--no-netns"}
+    return _summary(cases, replica, netns)
