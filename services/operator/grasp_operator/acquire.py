@@ -25,7 +25,7 @@ import numpy as np
 import zenoh
 
 from grasp_bus import keys
-from grasp_bus.client import call_retry
+from grasp_bus.client import alive_instances, call, call_retry
 from grasp_bus.crops import binarize, image_angle_deg, square_crop
 from grasp_bus.errors import BusError, ErrorCode
 from grasp_bus.messages import (
@@ -153,14 +153,18 @@ def retrain(session: zenoh.Session, args: argparse.Namespace) -> dict:
             f"not reloaded: the retrained model's validation MAE is "
             f"{mae} deg, above --accept-mae {args.accept_mae} (weights kept at {weights})",
         )
-    rep = call_retry(
-        session,
-        keys.ANGLE_RELOAD,
-        ReloadRequest(path=str(weights), input=args.input),
-        ReloadReply,
-        timeout=args.timeout,
-    )
+    # every replica serves the new weights, not just the one a plain call would reach
+    insts = [keys.instance_of(k) for k in alive_instances(session, "angle", timeout=2.0)]
+    if not insts:
+        raise BusError(ErrorCode.NO_REPLY, "no grasp-angle is on the bus to reload")
+    req = ReloadRequest(path=str(weights), input=args.input)
+    reloaded = {
+        i: call(session, keys.instance_key("angle", i, "reload"), req, ReloadReply, args.timeout)
+        for i in insts
+    }
+    rep = next(iter(reloaded.values()))
     return {
+        "instances": {i: r.model for i, r in reloaded.items()},
         "weights": str(weights),
         "train_seconds": round(time.monotonic() - t0, 1),
         "metrics": metrics,

@@ -316,6 +316,12 @@ def build_parser() -> argparse.ArgumentParser:
     b.add_argument("--no-progress", action="store_true")
     f = b.add_argument_group("faults (grasp bench faults)")
     f.add_argument("--at", type=float, default=2.5, help="seconds into the pick to inject")
+    f.add_argument(
+        "--strike",
+        choices=["stage", "time"],
+        default="stage",
+        help="stage: the detector and angle as the second look begins; time: all at --at",
+    )
     f.add_argument("--resume-after", type=float, default=20.0, help="SIGCONT after S s")
     f.add_argument("--targets", default=None, help="comma-separated (default: all five)")
     f.add_argument("--signals", default=None, help="KILL,STOP (default: both)")

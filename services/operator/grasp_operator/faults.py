@@ -1,8 +1,9 @@
 """``grasp bench faults``: the fault matrix, run on a stack of its own with real-time pacing.
 
 For each of sim, detector, angle, planner and router, with SIGKILL and with SIGSTOP (resumed
-after ``--resume-after`` s), the fault is injected ``--at`` s into ``grasp pick
-parallelepiped`` (the real CLI, as a subprocess). Recorded per case: whether the CLI
+after ``--resume-after`` s), the fault is injected mid-pick into ``grasp pick
+parallelepiped`` (the real CLI, as a subprocess): ``--at`` s in, or for the detector and the
+angle service as the second look begins (``--strike stage``, the default; see STRIKE_STAGE). Recorded per case: whether the CLI
 returned, after how many seconds, its exit code and error; how far the arm moved after the
 CLI returned (largest joint change, rad or m, read from the sim: right after the return,
 then again after the resume); whether the supervised stack healed without help and whether
@@ -47,6 +48,10 @@ from grasp_bus.stack import Policy, Stack
 from grasp_bus.testing import free_port
 
 TARGETS = ("sim", "detector", "angle", "planner", "router")
+# The detector and the angle service are used in the first stages only; at 2.5 s the arm is
+# usually approaching already, so they are struck as the second look begins (before its
+# detect and angle calls), where the pick still needs them.
+STRIKE_STAGE = {"detector": "refine", "angle": "refine"}
 SIGNALS = {"KILL": signal.SIGKILL, "STOP": signal.SIGSTOP}
 HANG_S = 30.0  # a CLI that has not returned this long after the fault is a hang
 
@@ -183,8 +188,17 @@ class Bench:
         """Inject one fault mid-pick and record what happened (see the module docstring)."""
         a, w = self.args, self.watch
         call(w.session, keys.SIM_RESET, ResetRequest(seed=seed), SceneReply, timeout=10)
+        n_stages = len(w.stages)
+        t_cli = time.monotonic()
         cli = _cli(self.endpoint, "pick", "parallelepiped")
-        time.sleep(a.at)
+        stage = STRIKE_STAGE.get(target) if a.strike == "stage" else None
+        if stage is not None:
+            while not any(name == stage for _, name in w.stages[n_stages:]):
+                if cli.poll() is not None or time.monotonic() - t_cli > 60:
+                    break
+                time.sleep(0.01)
+        else:
+            time.sleep(a.at)
         pid = None
         if fault is None:
             pid = self.pid(target)
@@ -192,7 +206,12 @@ class Bench:
         else:
             fault()
         t_fault = time.monotonic()
-        out = {"target": target, "signal": sig, "stage_at_fault": w.stage_at(t_fault)}
+        out = {
+            "target": target,
+            "signal": sig,
+            "fault_after_s": round(t_fault - t_cli, 2),
+            "stage_at_fault": w.stage_at(t_fault),
+        }
         try:
             stdout, stderr = cli.communicate(timeout=HANG_S)
             returned = True
