@@ -209,6 +209,12 @@ class PickStack:
         self.angle = start_service("grasp_angle.main", self.endpoint, "angle", [], self.tmp)
         self.planner = start_service("grasp_planner.main", self.endpoint, "planner", [], self.tmp)
         self.session = zenoh.open(make_config(connect=[self.endpoint], connect_timeout=10))
+        deadline = time.monotonic() + 60  # start_service returns once *an* instance is up
+        while len(list(self.session.liveliness().get(keys.alive("detector"), timeout=1))) < len(
+            self.detectors
+        ):
+            assert time.monotonic() < deadline, "the detector replicas did not all come up"
+            time.sleep(0.2)
 
     def start_detector(self):
         return start_service(
@@ -397,7 +403,86 @@ def test_a_200_mb_query_costs_no_service_memory(pick_stack):
     time.sleep(1.0)
     after = {n: rss(p.pid) for n, p in procs.items()}
     grew = {n: round(after[n] - before[n], 1) for n in procs}
+    print("RSS growth after 200 MB queries (MB):", json.dumps(grew))
     assert all(v < 20 for v in grew.values()), f"RSS growth in MB: {grew}"
     assert all(p.alive() for p in procs.values())
     s.reset(3301)
     assert capture(s.session).image.width == 224
+
+
+def test_angle_replicas_share_the_work_and_survive_one_frozen(router, session, tmp_path):
+    from grasp_bus.messages import AngleReply, AngleRequest, Image
+
+    procs = [start_service("grasp_angle.main", router, "angle", [], str(tmp_path)) for _ in "ab"]
+    try:
+        deadline = time.monotonic() + 60  # start_service returns once *an* instance is up
+        while len(list(session.liveliness().get(keys.alive("angle"), timeout=1))) < 2:
+            assert time.monotonic() < deadline and all(p.alive() for p in procs)
+            time.sleep(0.2)
+        crop = Image.from_array(np.full((50, 50, 3), 128, np.uint8))
+        crop_req = AngleRequest(image=crop)
+
+        def answered():
+            out = {}
+            for r in session.liveliness().get(keys.alive("angle"), timeout=2):
+                if r.ok is not None:
+                    i = keys.instance_of(str(r.ok.key_expr))
+                    h = call(session, keys.instance_key("angle", i, keys.HEALTH), None, HealthReply)
+                    out[h.pid] = h.answered
+            return [out[p.pid] for p in procs]
+
+        before = answered()
+        for _ in range(6):
+            call(session, keys.ANGLE_ESTIMATE, crop_req, AngleReply, timeout=5)
+        work = [a - b - 1 for a, b in zip(answered(), before, strict=True)]
+        assert sum(work) == 6 and min(work) >= 2, f"estimates per replica: {work}"
+        os.kill(procs[0].pid, signal.SIGSTOP)
+        t0 = time.monotonic()
+        for _ in range(4):  # at most one costs a timeout; the rest go to the live one
+            call(session, keys.ANGLE_ESTIMATE, crop_req, AngleReply, timeout=3)
+        assert time.monotonic() - t0 < 3 + 4 * 1.0
+    finally:
+        for p in procs:
+            if p.alive():
+                os.kill(p.pid, signal.SIGCONT)
+            p.stop()
+
+
+def test_router_frozen_mid_pick_returns_fast_and_the_arm_stays_still(pick_stack):
+    from grasp_bus.messages import TraceReply, TraceRequest
+
+    s = pick_stack
+    s.reset(3104)
+    cli = s.cli("pick", "parallelepiped")
+    time.sleep(2.5)
+    os.kill(s.router.pid, signal.SIGSTOP)
+    frozen = time.monotonic()
+    try:
+        out, err = cli.communicate(timeout=30)
+        returned, returned_wall = time.monotonic(), time.time()
+        assert returned - frozen < 10, f"the CLI returned {returned - frozen:.1f} s after the fault"
+        assert cli.returncode == 3 and "lost the connection to the zenoh router" in err, err
+        time.sleep(max(0.0, 8 - (time.monotonic() - frozen)))
+    finally:
+        os.kill(s.router.pid, signal.SIGCONT)
+    deadline = time.monotonic() + 20
+    while True:  # every service rejoins the resumed router by itself
+        try:
+            tr = call(s.session, keys.key("sim", "trace"), TraceRequest(), TraceReply, timeout=2)
+            break
+        except BusError:
+            assert time.monotonic() < deadline, "the sim did not rejoin the resumed router"
+            time.sleep(0.3)
+    stamps, q = np.asarray(tr.stamps), np.asarray(tr.q)
+    q_ret = q[stamps <= returned_wall][-1]
+    after = q[stamps > returned_wall]
+    moved = np.abs(after - q_ret).max() if len(after) else 0.0
+    assert moved <= 0.01, f"the arm moved {moved:.4f} after the CLI returned"
+    s.reset(3105)
+    r = subprocess.run(
+        [PY, "-m", "grasp_operator", "-e", s.endpoint, "pick", "toroid"],
+        capture_output=True,
+        text=True,
+        timeout=120,
+    )
+    assert r.returncode == 0, r.stderr

@@ -395,6 +395,20 @@ class TruthReply(Message, kw_only=True, forbid_unknown_fields=True):
     sim_time: float
 
 
+class TraceRequest(Message, kw_only=True, forbid_unknown_fields=True):
+    """The arm's joint trace since a wall-clock time (evaluation: what the arm really did)."""
+
+    since: float = 0.0  # time.time(); 0: everything kept (the last 60 s of motion)
+
+
+class TraceReply(Message, kw_only=True, forbid_unknown_fields=True):
+    """Every control step of motion since ``since``: wall stamps and joint values."""
+
+    instance: str
+    stamps: list[float]
+    q: list[list[float]]
+
+
 class StopRequest(Message, kw_only=True, forbid_unknown_fields=True):
     """Stop any motion now and hold position."""
 

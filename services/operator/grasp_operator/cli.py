@@ -8,7 +8,9 @@ from __future__ import annotations
 
 import argparse
 import json
+import os
 import sys
+import threading
 import time
 
 import zenoh
@@ -352,8 +354,34 @@ def build_parser() -> argparse.ArgumentParser:
     return p
 
 
+_CLOSE_WAIT = 1.0
+_abandoned = threading.Event()  # a session close that did not finish in time
+
+
+def _close(session: zenoh.Session) -> None:
+    """Close the session, but never wait long for it.
+
+    With a frozen router zenoh's close blocks for seconds (it is reconnecting), and the
+    operator must hear the answer at once.
+    """
+    t = threading.Thread(target=session.close, daemon=True)
+    t.start()
+    t.join(_CLOSE_WAIT)
+    if t.is_alive():
+        _abandoned.set()
+
+
 def main(argv: list[str] | None = None) -> int:
     """Run one CLI command; see the module docstring for exit codes."""
+    code = _main(argv)
+    if _abandoned.is_set():  # exit now rather than wait for zenoh's threads
+        sys.stdout.flush()
+        sys.stderr.flush()
+        os._exit(code)
+    return code
+
+
+def _main(argv: list[str] | None) -> int:
     args = build_parser().parse_args(argv)
     if args.connect_timeout is None:
         args.connect_timeout = args.timeout
@@ -394,7 +422,7 @@ def main(argv: list[str] | None = None) -> int:
         return _exit_code(err)
     finally:
         if session is not None:
-            session.close()
+            _close(session)
     result["elapsed_s"] = round(time.monotonic() - t0, 3)
     if args.json:
         print(json.dumps({"ok": True, **result}))

@@ -42,6 +42,8 @@ from grasp_bus.messages import (
     ResetRequest,
     RobotState,
     SceneReply,
+    TraceReply,
+    TraceRequest,
     decode,
 )
 from grasp_bus.stack import Policy, Stack
@@ -84,6 +86,14 @@ class Watch:
             return None
         st = self.states[-1][1] if self.states else None
         return np.asarray(f.arm_q), (st.instance if st else "")
+
+    def trace(self, since_wall: float) -> TraceReply | None:
+        """The sim's joint trace since a wall-clock time, or None if it cannot answer."""
+        try:
+            req = TraceRequest(since=since_wall)
+            return call(self.session, keys.key("sim", "trace"), req, TraceReply, timeout=5)
+        except BusError:
+            return None
 
     def last_state_before(self, t: float) -> RobotState | None:
         """The last state that arrived before monotonic time ``t``."""
@@ -148,7 +158,14 @@ def _pick(endpoint: str, watch: Watch, seed: int, timeout: float = 120.0) -> tup
 class Bench:
     """One supervised stack and the cases run on it."""
 
-    def __init__(self, args: argparse.Namespace, detectors: int = 1, wrap=None, listen=()):
+    def __init__(
+        self,
+        args: argparse.Namespace,
+        detectors: int = 1,
+        wrap=None,
+        listen=(),
+        hung_after: float | None = None,
+    ):
         self.args = args
         self.endpoint = f"tcp/127.0.0.1:{free_port()}"
         self.log_dir = tempfile.mkdtemp(prefix="grasp-faults-")
@@ -163,7 +180,7 @@ class Bench:
             },
             start_router=True,
             log_dir=self.log_dir,
-            policy=Policy(hung_after=args.hung_after),
+            policy=Policy(hung_after=args.hung_after if hung_after is None else hung_after),
             wrap=wrap or {},
             extra_listen=list(listen),
         )
@@ -219,8 +236,7 @@ class Bench:
             cli.kill()
             stdout, stderr = cli.communicate()
             returned = False
-        t_ret = time.monotonic()
-        arm_ret = w.arm(timeout=1.0)  # the arm right after the return, if the sim answers
+        t_ret, t_ret_wall = time.monotonic(), time.time()
         state_ret = w.last_state_before(t_ret)
         try:
             res = json.loads(stdout.strip().splitlines()[-1])
@@ -245,28 +261,39 @@ class Bench:
         else:
             time.sleep(3.0)
         heal_s = _healthy(w.session, self.want, 120)
-        arm_end = w.arm(timeout=5.0)
-        out.update(self._motion(arm_ret, state_ret, arm_end))
+        out.update(self._motion(w, t_ret_wall, state_ret))
         out.update(healed=heal_s is not None, heal_s=None if heal_s is None else round(heal_s, 1))
         ok, why = _pick(self.endpoint, w, seed + 500)
         out.update(next_pick_ok=ok, next_pick_error=why)
         return out
 
     @staticmethod
-    def _motion(arm_ret, state_ret, arm_end) -> dict:
-        """Largest joint change after the CLI returned, within the same sim instance."""
-        if arm_ret is not None:
-            q_ret, inst_ret = arm_ret
-        elif state_ret is not None:  # the sim could not answer then: its last state before
-            q_ret, inst_ret = np.asarray(state_ret.q), state_ret.instance
-        else:
+    def _motion(w: Watch, t_ret_wall: float, state_ret: RobotState | None) -> dict:
+        """Largest joint change after the CLI returned, from the sim's own step trace.
+
+        The trace has the arm at every control step with wall stamps, so the arm at the
+        return is the last step before it, and every step after it counts (a burst after a
+        resume, too). A sim that was restarted is a new instance: the old one, which held the
+        arm, can no longer move it.
+        """
+        tr = w.trace(0.0)
+        if tr is None:
             return {"motion_after_return_rad": None, "sim_restarted": None}
-        if arm_end is None:
-            return {"motion_after_return_rad": None, "sim_restarted": None}
-        q_end, inst_end = arm_end
-        same = inst_end == inst_ret
-        moved = float(np.abs(q_end - q_ret).max()) if same else 0.0
-        return {"motion_after_return_rad": round(moved, 5), "sim_restarted": not same}
+        if state_ret is not None and tr.instance != state_ret.instance:
+            return {"motion_after_return_rad": 0.0, "sim_restarted": True}
+        stamps = np.asarray(tr.stamps)
+        if not len(stamps):
+            return {"motion_after_return_rad": 0.0, "sim_restarted": False}
+        q = np.asarray(tr.q)
+        before = np.flatnonzero(stamps <= t_ret_wall)
+        q_ret = q[before[-1]] if len(before) else np.asarray(state_ret.q if state_ret else q[0])
+        after = q[stamps > t_ret_wall]
+        moved = float(np.abs(after - q_ret).max()) if len(after) else 0.0
+        return {
+            "motion_after_return_rad": round(moved, 5),
+            "sim_restarted": False,
+            "steps_after_return": int(len(after)),
+        }
 
     def close(self) -> None:
         """Stop everything this bench started."""
@@ -295,8 +322,12 @@ def _summary(cases: list[dict], replica: dict | None, netns: dict) -> dict:
 
 
 def _replicas(args: argparse.Namespace) -> dict:
-    """Two detector replicas, one frozen for the whole run: every pick must still succeed."""
-    b = Bench(args, detectors=2)
+    """Two detector replicas, one frozen for the whole run: every pick must still succeed.
+
+    The stack does not kill hung services here (it would replace the frozen replica after
+    30 s): this case is about failover between replicas, not about healing.
+    """
+    b = Bench(args, detectors=2, hung_after=0)
     try:
         frozen = b.pid("detector")
         os.kill(frozen, signal.SIGSTOP)
@@ -305,7 +336,8 @@ def _replicas(args: argparse.Namespace) -> dict:
             t = time.monotonic()
             ok, why = _pick(b.endpoint, b.watch, args.seed + 2000 + k)
             results.append({"ok": ok, "error": why, "seconds": round(time.monotonic() - t, 2)})
-        os.kill(frozen, signal.SIGCONT)
+        with suppress(ProcessLookupError):
+            os.kill(frozen, signal.SIGCONT)
         return {
             "picks": len(results),
             "succeeded": sum(r["ok"] for r in results),

@@ -1,6 +1,8 @@
 """grasp-sim on the bus: streams frames and state, answers the robot and scene queries.
 
-Queries: robot, reset, capture, execute, gripper, truth, stop (and health, as every service).
+Queries: robot, reset, capture, execute, gripper, truth, trace, stop (and health, as every
+service). ``trace`` returns the arm's joints at every control step of the last 60 s of
+motion, with wall-clock stamps: how fault tests read what the arm did after a failure.
 
 Motions are leased (grasp_bus.motion): execute and gripper name their owners and carry a
 motion id whose heartbeats arrive on grasp/sim/v1/heartbeat. The arm is held still, with the
@@ -20,6 +22,7 @@ import queue
 import threading
 import time
 import uuid
+from collections import deque
 from concurrent.futures import Future
 
 import cv2
@@ -46,6 +49,8 @@ from grasp_bus.messages import (
     SceneReply,
     StopReply,
     StopRequest,
+    TraceReply,
+    TraceRequest,
     TruthReply,
     TruthRequest,
     decode,
@@ -106,6 +111,7 @@ class SimService:
         self.instance = uuid.uuid4().hex[:12]
         self._lease: Lease | None = None  # the motion running now
         self._fault = ""  # why the last motion was stopped
+        self._trace: deque[tuple[float, list[float]]] = deque(maxlen=6000)  # 60 s at 100 Hz
         self.presence = Presence(session)
         self.presence.on_departure(self._on_departure)
         self._beats = session.declare_subscriber(keys.SIM_HEARTBEAT, self._on_heartbeat)
@@ -136,6 +142,7 @@ class SimService:
                 "execute": Handler(ExecuteRequest, self.on_execute, max_payload=payload),
                 "gripper": Handler(GripperRequest, self.on_gripper),
                 "truth": Handler(TruthRequest, self.on_truth),
+                "trace": Handler(TraceRequest, self.on_trace),
                 "stop": Handler(StopRequest, self.on_stop),
             },
             instance=self.instance,
@@ -457,7 +464,9 @@ class SimService:
                 with self.lock:
                     self.world.set_arm_target(p)
                     self.world.step(steps_per_point)
-                    err_max = np.maximum(err_max, np.abs(self.world.arm_q() - p))
+                    q_now = self.world.arm_q()
+                    err_max = np.maximum(err_max, np.abs(q_now - p))
+                self._trace.append((time.time(), q_now.tolist()))
                 self._pace(t0_wall, t0_sim)
             with self.lock:  # let the arm settle on the last point
                 self.world.step(max(1, round(0.1 / self.world.control_dt)))
@@ -500,6 +509,8 @@ class SimService:
                 with self.lock:
                     self.world.step(1)
                     opening = self.world.gripper_opening()
+                    q_now = self.world.arm_q()
+                self._trace.append((time.time(), q_now.tolist()))
                 if last is not None and abs(opening - last) < 1e-5:
                     settled_for += 1
                     if settled_for >= 10:
@@ -534,6 +545,13 @@ class SimService:
                 for o in self.world.object_states()
             ]
             return TruthReply(objects=objs, sim_time=float(self.world.data.time))
+
+    def on_trace(self, req: TraceRequest) -> TraceReply:
+        """The joint trace of the motions since ``req.since`` (evaluation only)."""
+        rows = [(t, q) for t, q in list(self._trace) if t >= req.since]
+        return TraceReply(
+            instance=self.instance, stamps=[t for t, _ in rows], q=[q for _, q in rows]
+        )
 
     def on_stop(self, _req: StopRequest) -> StopReply:
         """Stop the motion in progress; the arm holds where it is."""
