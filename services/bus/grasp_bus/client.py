@@ -90,6 +90,9 @@ def _query(
         timeout=timeout,
         consolidation=zenoh.ConsolidationMode.NONE,
         cancellation_token=cancel,
+        # never BLOCK: a router pushing a blocking message into a cut-off peer's full queue
+        # stalls every link it routes for (seen: a cut detector link froze the planner's)
+        congestion_control=zenoh.CongestionControl.DROP,
     )
     presence = presence_of(session) if token else None
     deadline = time.monotonic() + timeout

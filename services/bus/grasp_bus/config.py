@@ -8,7 +8,9 @@ Two defaults are about failure: a 3 s link lease (zenoh's is 10 s), so a frozen 
 process is dropped, its token withdrawn and its pending queries ended within about 3 s; and
 an rx ``max_message_size`` per process from grasp_bus.limits, so an oversized message is
 refused before it is assembled in memory (shared memory off: on one host it would carry
-payloads past that limit).
+payloads past that limit). Queries and replies use DROP congestion control and a link
+whose queue stays full of blocking messages for 1 s is closed: a cut-off peer must never
+stall the router for everyone else.
 """
 
 from __future__ import annotations
@@ -115,6 +117,11 @@ def make_config(
     conf.insert_json5("transport/link/tx/lease", str(LEASE_MS))
     conf.insert_json5("transport/link/tx/keep_alive", str(KEEP_ALIVE))
     conf.insert_json5("transport/link/rx/max_message_size", str(limits.process_limit(process)))
+    # a link whose queue stays full of blocking messages (declarations) for 1 s is closed,
+    # instead of stalling the router's routing for every other link for 5 s
+    conf.insert_json5(
+        "transport/link/tx/queue/congestion_control/block/wait_before_close", "1000000"
+    )
     # shared memory would carry same-host payloads up to its pool size past max_message_size
     conf.insert_json5("transport/shared_memory/enabled", "false")
     if mode == "client":

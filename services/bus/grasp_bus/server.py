@@ -133,7 +133,9 @@ class Service:
                 )
             request = decode(payload, handler.request_type)
             reply = handler.fn(request)
-            query.reply(query.key_expr, encode(reply))
+            query.reply(
+                query.key_expr, encode(reply), congestion_control=zenoh.CongestionControl.DROP
+            )
         except BusError as err:
             self._reply_error(query, err.code, err.message)
         except Exception as err:  # a handler bug must not kill the service
