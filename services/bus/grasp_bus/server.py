@@ -133,9 +133,7 @@ class Service:
                 )
             request = decode(payload, handler.request_type)
             reply = handler.fn(request)
-            query.reply(
-                query.key_expr, encode(reply), congestion_control=zenoh.CongestionControl.DROP
-            )
+            query.reply(query.key_expr, encode(reply))  # congestion control: the query's
         except BusError as err:
             self._reply_error(query, err.code, err.message)
         except Exception as err:  # a handler bug must not kill the service

@@ -250,19 +250,22 @@ class Bench:
             error=(res.get("error") or {}).get("message")
             or (stderr.strip().splitlines() or [""])[-1],
         )
+        t_watch = t_ret  # the arm is watched for 3 s after this (the return, or the resume)
         if sig == "STOP" or resume is not None:
             time.sleep(max(0.0, a.resume_after - (time.monotonic() - t_fault)))
+            t_watch = time.monotonic()
             if resume is not None:
                 resume()
             else:
                 with suppress(ProcessLookupError):
                     os.kill(pid, signal.SIGCONT)
-            time.sleep(3.0)
-        else:
-            time.sleep(3.0)
-        heal_s = _healthy(w.session, self.want, 120)
+        # healthy again: from the fault until every service answers health (a crash is
+        # restarted by the stack on its own; a frozen one must come back after the resume)
+        healed = _healthy(w.session, self.want, 120) is not None
+        healthy_after = time.monotonic() - t_fault
+        time.sleep(max(0.0, 3.0 - (time.monotonic() - t_watch)))  # watch the arm a while
         out.update(self._motion(w, t_ret_wall, state_ret))
-        out.update(healed=heal_s is not None, heal_s=None if heal_s is None else round(heal_s, 1))
+        out.update(healed=healed, healthy_after_s=round(healthy_after, 1) if healed else None)
         ok, why = _pick(self.endpoint, w, seed + 500)
         out.update(next_pick_ok=ok, next_pick_error=why)
         return out
