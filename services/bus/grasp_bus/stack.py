@@ -373,8 +373,8 @@ class Stack:
         self.children.clear()
 
 
-def main(argv: list[str] | None = None) -> int:
-    """Run the local stack until a signal, or until ``--then`` finishes."""
+def build_parser() -> argparse.ArgumentParser:
+    """grasp-stack's flags."""
     parser = argparse.ArgumentParser(prog="grasp-stack", description=__doc__.split("\n\n")[0])
     parser.add_argument(
         "-l",
@@ -418,6 +418,12 @@ def main(argv: list[str] | None = None) -> int:
         metavar="CMD",
         help="run CMD (a shell command) once the stack is up, then stop; exit with its code",
     )
+    return parser
+
+
+def main(argv: list[str] | None = None) -> int:
+    """Run the local stack until a signal, or until ``--then`` finishes."""
+    parser = build_parser()
     args = parser.parse_args(argv)
     setup_logging()
     faulthandler.register(signal.SIGUSR1, all_threads=True)  # `kill -USR1` dumps every thread

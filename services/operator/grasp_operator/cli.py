@@ -245,6 +245,39 @@ def cmd_bench(args: argparse.Namespace) -> dict:
     return bench_pick(args)
 
 
+def add_fault_args(f: argparse._ArgumentGroup) -> None:
+    """The flags of ``grasp bench faults`` (see grasp_operator.faults)."""
+    f.add_argument("--at", type=float, default=2.5, help="seconds into the pick to inject")
+    f.add_argument(
+        "--strike",
+        choices=["stage", "time"],
+        default="stage",
+        help="stage: the detector and angle as the second look begins; time: all at --at",
+    )
+    f.add_argument("--resume-after", type=float, default=20.0, help="SIGCONT after S s")
+    f.add_argument("--targets", default=None, help="comma-separated (default: all five)")
+    f.add_argument("--signals", default=None, help="KILL,STOP (default: both)")
+    f.add_argument("--detector", choices=["faster-rcnn", "classic"], default="faster-rcnn")
+    f.add_argument(
+        "--hung-after",
+        type=float,
+        default=30.0,
+        help="the bench stack's hung timeout (longer than --resume-after, so resumes happen)",
+    )
+    f.add_argument(
+        "--replica-picks",
+        type=int,
+        default=10,
+        help="picks with one of two detector replicas frozen (0: skip)",
+    )
+    f.add_argument(
+        "--netns",
+        action=argparse.BooleanOptionalAction,
+        default=True,
+        help="also the detector and the sim behind a cut veth link (needs root)",
+    )
+
+
 def build_parser() -> argparse.ArgumentParser:
     """The CLI's flags and subcommands."""
     p = argparse.ArgumentParser(prog="grasp", description="zgrasp operator CLI")
@@ -316,36 +349,7 @@ def build_parser() -> argparse.ArgumentParser:
     b.add_argument("--seed", type=int, default=1000, help="held-out scene seeds start here")
     b.add_argument("--pick-timeout", type=float, default=120.0)
     b.add_argument("--no-progress", action="store_true")
-    f = b.add_argument_group("faults (grasp bench faults)")
-    f.add_argument("--at", type=float, default=2.5, help="seconds into the pick to inject")
-    f.add_argument(
-        "--strike",
-        choices=["stage", "time"],
-        default="stage",
-        help="stage: the detector and angle as the second look begins; time: all at --at",
-    )
-    f.add_argument("--resume-after", type=float, default=20.0, help="SIGCONT after S s")
-    f.add_argument("--targets", default=None, help="comma-separated (default: all five)")
-    f.add_argument("--signals", default=None, help="KILL,STOP (default: both)")
-    f.add_argument("--detector", choices=["faster-rcnn", "classic"], default="faster-rcnn")
-    f.add_argument(
-        "--hung-after",
-        type=float,
-        default=30.0,
-        help="the bench stack's hung timeout (longer than --resume-after, so resumes happen)",
-    )
-    f.add_argument(
-        "--replica-picks",
-        type=int,
-        default=10,
-        help="picks with one of two detector replicas frozen (0: skip)",
-    )
-    f.add_argument(
-        "--netns",
-        action=argparse.BooleanOptionalAction,
-        default=True,
-        help="also the detector and the sim behind a cut veth link (needs root)",
-    )
+    add_fault_args(b.add_argument_group("faults (grasp bench faults)"))
     b.set_defaults(fn=cmd_bench)
     for sp in sub.choices.values():  # `grasp pick toroid --json` works as well as `grasp --json`
         sp.add_argument(
