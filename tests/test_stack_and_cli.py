@@ -187,3 +187,34 @@ def test_stack_heals_a_crash_a_hang_and_a_dead_router(tmp_path):
             if _pid_alive(p):
                 os.kill(p, signal.SIGKILL)
         log.close()
+
+
+def test_every_service_exits_within_2_s_of_sigterm_even_without_its_router(tmp_path):
+    from grasp_bus.testing import start_router, start_service
+
+    endpoint, router = start_router(str(tmp_path / "router.log"))
+    specs = [
+        ("grasp_sim.main", "sim", ["--rate", "10"]),
+        ("grasp_detector.main", "detector", []),  # streaming: busy on every frame
+        ("grasp_angle.main", "angle", []),
+        ("grasp_planner.main", "planner", []),
+    ]
+    procs = [start_service(m, endpoint, n, a, str(tmp_path)) for m, n, a in specs]
+    try:
+        took = {}
+        for (_, name, _), p in zip(specs[:2], procs[:2], strict=True):  # router up
+            t = time.monotonic()
+            p.proc.send_signal(signal.SIGTERM)
+            assert p.proc.wait(timeout=10) == 0
+            took[name] = time.monotonic() - t
+        router.stop()  # the others now have no router: their session close would block
+        for (_, name, _), p in zip(specs[2:], procs[2:], strict=True):
+            t = time.monotonic()
+            p.proc.send_signal(signal.SIGTERM)
+            assert p.proc.wait(timeout=10) == 0
+            took[name] = time.monotonic() - t
+        assert all(v < 2.0 for v in took.values()), took
+    finally:
+        for p in procs:
+            p.stop()
+        router.stop()

@@ -161,22 +161,45 @@ class Closeable(Protocol):
         """Stop serving."""
 
 
+STOP_WITHIN = 2.0  # s from SIGTERM to exit, whatever the bus is doing
+
+
+def _bounded(fn: Callable[[], object], seconds: float) -> bool:
+    """Run ``fn`` in a daemon thread; whether it finished within ``seconds``."""
+    t = threading.Thread(target=fn, daemon=True)
+    t.start()
+    t.join(seconds)
+    return not t.is_alive()
+
+
 def serve_until_signal(
     conf: zenoh.Config, start: Callable[[zenoh.Session], Closeable], name: str, banner: str = ""
 ) -> int:
     """Open a session, start a service on it, serve until SIGINT/SIGTERM, then close cleanly.
 
     Every service's main() ends here, so they all stop the same way (the local stack and the
-    tests send SIGTERM and expect a clean exit 0).
+    tests send SIGTERM and expect a clean exit 0) and within STOP_WITHIN seconds: closing the
+    service and then the session each get a bounded time (a zenoh session whose router is
+    gone or frozen blocks in close while it reconnects); past it the process exits anyway.
     """
     stop = threading.Event()
     signal.signal(signal.SIGTERM, lambda *_: stop.set())
     signal.signal(signal.SIGINT, lambda *_: stop.set())
     svc_log = logging.getLogger(name)
-    with zenoh.open(conf) as session:
+    session = zenoh.open(conf)
+    try:
         svc = start(session)
-        svc_log.info("%s up%s", name, f" ({banner})" if banner else "")
-        stop.wait()
-        svc.close()
-    svc_log.info("%s stopped", name)
+    except BaseException:
+        _bounded(session.close, STOP_WITHIN)
+        raise
+    svc_log.info("%s up%s", name, f" ({banner})" if banner else "")
+    stop.wait()
+    t0 = time.monotonic()
+    clean = _bounded(svc.close, STOP_WITHIN * 0.6)
+    clean = _bounded(session.close, max(0.1, STOP_WITHIN * 0.9 - (time.monotonic() - t0))) and clean
+    svc_log.info("%s stopped%s", name, "" if clean else " (a close did not finish in time)")
+    if not clean:
+        for h in logging.getLogger().handlers:
+            h.flush()
+        os._exit(0)
     return 0

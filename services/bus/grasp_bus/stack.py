@@ -120,7 +120,7 @@ class Child:
 
 
 class Stack:
-    """Processes of one local stack, supervised; ``stop()`` ends them all, newest first."""
+    """Processes of one local stack, supervised; ``stop()`` ends them all, router last."""
 
     def __init__(
         self,
@@ -351,25 +351,30 @@ class Stack:
         }
 
     def stop(self, grace: float = 5.0) -> None:
-        """SIGTERM every process (newest first), SIGKILL what is left after ``grace`` s."""
+        """SIGTERM the services (newest first), then the router; SIGKILL what ignores it."""
         if self._session is not None:
             self._session.close()
             self._session = None
         self._pool.shutdown(wait=False, cancel_futures=True)
         running = [c for c in reversed(self.children) if c.proc is not None]
-        for c in running:
-            if c.proc.poll() is None:
-                with contextlib.suppress(ProcessLookupError):
-                    os.kill(c.proc.pid, signal.SIGCONT)  # a frozen child cannot take SIGTERM
-                c.proc.send_signal(signal.SIGTERM)
-        deadline = time.monotonic() + grace
-        for c in running:
-            try:
-                c.proc.wait(timeout=max(0.1, deadline - time.monotonic()))
-            except subprocess.TimeoutExpired:
-                log.warning("%s (pid %d) ignored SIGTERM; killing", c.name, c.proc.pid)
-                c.proc.kill()
-                c.proc.wait()
+        # services first, while the router still carries their goodbyes; the router last
+        for group in (
+            [c for c in running if c.name != "router"],
+            [c for c in running if c.name == "router"],
+        ):
+            for c in group:
+                if c.proc.poll() is None:
+                    with contextlib.suppress(ProcessLookupError):
+                        os.kill(c.proc.pid, signal.SIGCONT)  # a frozen child cannot take SIGTERM
+                    c.proc.send_signal(signal.SIGTERM)
+            deadline = time.monotonic() + grace
+            for c in group:
+                try:
+                    c.proc.wait(timeout=max(0.1, deadline - time.monotonic()))
+                except subprocess.TimeoutExpired:
+                    log.warning("%s (pid %d) ignored SIGTERM; killing", c.name, c.proc.pid)
+                    c.proc.kill()
+                    c.proc.wait()
         self.children.clear()
 
 

@@ -563,7 +563,10 @@ class SimService:
         return StopReply(stopped=True)
 
     def close(self) -> None:
-        """Stop serving and streaming."""
+        """Stop serving and streaming; a motion in progress stops and holds first."""
+        lease = self._lease
+        if lease is not None:
+            lease.fail("the sim is shutting down")
         self.service.close()
         self._beats.undeclare()
         self.presence.close()
