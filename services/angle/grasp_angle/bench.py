@@ -20,9 +20,9 @@ from grasp_bus import keys
 from grasp_bus.client import call, call_retry
 from grasp_bus.config import make_config
 from grasp_bus.crops import CROP_SIZE, binarize
+from grasp_bus.launch import Proc, start_router, start_service
 from grasp_bus.messages import AngleReply, AngleRequest, Image
 from grasp_bus.report import print_report
-from grasp_bus.testing import Proc, start_router, start_service
 
 
 def synthetic_crop(angle_deg: float, size: int = CROP_SIZE) -> np.ndarray:

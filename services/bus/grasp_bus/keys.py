@@ -9,10 +9,18 @@ from __future__ import annotations
 PREFIX = "grasp"
 VERSION = "v1"
 
-SERVICES = ("sim", "detector", "angle", "planner", "operator")
+# Every zgrasp service, declared once, in start order: name -> the module its process runs
+# (``python -m``). grasp-stack, ``grasp status``, the tests and the benches derive from it.
+SERVICE_MODULES = {
+    "sim": "grasp_sim.main",
+    "detector": "grasp_detector.main",
+    "angle": "grasp_angle.main",
+    "planner": "grasp_planner.main",
+}
+SERVICES = (*SERVICE_MODULES, "operator")  # every name under grasp/<service>/ but the router
 # The services a pick needs (``grasp status`` checks these by default). grasp-router answers
 # health too, under grasp/router/ (zenohd does not, so it is reported but not required).
-NEEDED = ("sim", "detector", "angle", "planner")
+NEEDED = tuple(SERVICE_MODULES)
 
 
 def key(service: str, resource: str, version: str = VERSION) -> str:

@@ -16,7 +16,6 @@ import importlib.util
 import logging
 import os
 import signal
-import socket
 import subprocess
 import sys
 import threading
@@ -30,19 +29,14 @@ from grasp_bus import keys
 from grasp_bus.client import call, wait_alive
 from grasp_bus.config import make_config
 from grasp_bus.errors import BusError
+from grasp_bus.launch import spawn, wait_endpoint
 from grasp_bus.logs import setup_logging
 from grasp_bus.messages import HealthReply
 from grasp_bus.presence import presence_of
 
 log = logging.getLogger("grasp-stack")
 
-# (service name, module run with ``python -m``), in start order.
-SERVICES: list[tuple[str, str]] = [
-    ("sim", "grasp_sim.main"),
-    ("detector", "grasp_detector.main"),
-    ("angle", "grasp_angle.main"),
-    ("planner", "grasp_planner.main"),
-]
+SERVICES: list[tuple[str, str]] = list(keys.SERVICE_MODULES.items())  # (name, module), in order
 
 
 def installed_services() -> list[str]:
@@ -50,32 +44,13 @@ def installed_services() -> list[str]:
     return [name for name, mod in SERVICES if importlib.util.find_spec(mod.split(".")[0])]
 
 
-def _die_with_parent() -> None:
-    """In the child: get SIGTERM when the stack dies, even by SIGKILL (Linux prctl)."""
-    try:
-        import ctypes
-
-        ctypes.CDLL("libc.so.6", use_errno=True).prctl(1, signal.SIGTERM)  # PR_SET_PDEATHSIG
-    except (OSError, AttributeError):
-        pass  # not Linux: children outlive a killed stack, as before
-
-
-def _port_of(endpoint: str) -> tuple[str, int]:
-    hostport = endpoint.split("/", 1)[1]
-    host, _, port = hostport.rpartition(":")
-    return host.strip("[]"), int(port)
-
-
 def _wait_port(endpoint: str, timeout: float) -> None:
-    host, port = _port_of(endpoint)
-    deadline = time.monotonic() + timeout
-    while time.monotonic() < deadline:
-        try:
-            with socket.create_connection((host, port), timeout=0.5):
-                return
-        except OSError:
-            time.sleep(0.1)
-    raise BusError("timeout", f"router did not open {endpoint} within {timeout:.0f} s")
+    try:
+        wait_endpoint(endpoint, timeout)
+    except TimeoutError:
+        raise BusError(
+            "timeout", f"router did not open {endpoint} within {timeout:.0f} s"
+        ) from None
 
 
 @dataclass
@@ -170,13 +145,7 @@ class Stack:
         if self.log_dir:
             os.makedirs(self.log_dir, exist_ok=True)
             out = open(os.path.join(self.log_dir, f"{c.name}.log"), "ab")  # noqa: SIM115
-        c.proc = subprocess.Popen(
-            c.argv,
-            stdout=out,
-            stderr=subprocess.STDOUT if out else None,
-            start_new_session=True,
-            preexec_fn=_die_with_parent,
-        )
+        c.proc = spawn(c.argv, stdout=out, die_with_parent=True)
         if out is not None:
             out.close()  # the child has its own descriptor
         c.started, c.last_ok, c.due = time.monotonic(), 0.0, None

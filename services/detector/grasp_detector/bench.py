@@ -25,9 +25,9 @@ import zenoh
 from grasp_bus import keys
 from grasp_bus.client import alive_instances, call_retry
 from grasp_bus.config import DEFAULT_ENDPOINT, make_config
+from grasp_bus.launch import Proc, start_router, start_service
 from grasp_bus.messages import CaptureRequest, DetectReply, DetectRequest, Frame, decode, encode
 from grasp_bus.report import print_report
-from grasp_bus.testing import Proc, start_router, start_service
 from grasp_detector.detect import add_verifier_arg
 
 

@@ -94,8 +94,8 @@ def _episodes(session: zenoh.Session, args: argparse.Namespace) -> dict:
 
 def bench_pick(args: argparse.Namespace) -> dict:
     """Run the benchmark against a live stack, or a local one it starts and stops."""
+    from grasp_bus.launch import free_port
     from grasp_bus.stack import Stack, installed_services
-    from grasp_bus.testing import free_port
 
     endpoint = (
         (args.connect or [None])[0] or os.environ.get("GRASP_ZENOH_CONNECT") or DEFAULT_ENDPOINT

@@ -34,6 +34,7 @@ from grasp_bus import keys
 from grasp_bus.client import alive_instances, call
 from grasp_bus.config import make_config
 from grasp_bus.errors import BusError
+from grasp_bus.launch import free_port
 from grasp_bus.messages import (
     CaptureRequest,
     Frame,
@@ -47,7 +48,6 @@ from grasp_bus.messages import (
     decode,
 )
 from grasp_bus.stack import Policy, Stack
-from grasp_bus.testing import free_port
 
 TARGETS = ("sim", "detector", "angle", "planner", "router")
 # The detector and the angle service are used in the first stages only; at 2.5 s the arm is

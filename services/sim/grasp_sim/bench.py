@@ -18,9 +18,9 @@ import zenoh
 
 from grasp_bus import keys
 from grasp_bus.config import make_config
+from grasp_bus.launch import Proc, start_router, start_service
 from grasp_bus.messages import Frame, decode
 from grasp_bus.report import print_report
-from grasp_bus.testing import Proc, start_router, start_service
 
 
 def physics_speed(seconds: float = 20.0) -> dict:
