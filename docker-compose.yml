@@ -33,8 +33,9 @@ services:
     <<: *service
     build: {context: ., dockerfile: services/detector/Dockerfile}
     image: zgrasp/grasp-detector:0.1.0
-    # Faster R-CNN with the shipped weights, detect queries + stream mode on sim frames
-    command: ["--model", "faster-rcnn", "--stream", "--threads", "1"]
+    # Faster R-CNN with the shipped weights, detect queries (add "--stream" for detections on
+    # every sim frame; queries still go first)
+    command: ["--model", "faster-rcnn", "--threads", "1"]
 
   grasp-detector-classic:
     # the classic OpenCV detector, same contract: start it in place of grasp-detector
@@ -43,7 +44,7 @@ services:
     build: {context: ., dockerfile: services/detector/Dockerfile}
     image: zgrasp/grasp-detector:0.1.0
     profiles: ["classic"]
-    command: ["--model", "classic", "--stream"]
+    command: ["--model", "classic"]
 
   grasp-angle:
     <<: *service

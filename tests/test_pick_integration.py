@@ -21,10 +21,12 @@ from grasp_bus.messages import (
     Frame,
     GraspRequest,
     GraspResult,
+    PickProgress,
     ResetRequest,
     RobotDescription,
     SceneReply,
     TruthReply,
+    decode,
 )
 from grasp_bus.testing import start_router, start_service
 
@@ -183,10 +185,19 @@ def test_detector_killed_mid_pick_then_restarted(rt_stack):
     s = rt_stack
     s.reset(3700)
     box = {}
+    refine = threading.Event()
+
+    def on_progress(sample):
+        p = decode(sample.payload.to_bytes(), PickProgress)
+        if p.stage == "refine" and p.event == "start":
+            refine.set()
+
+    sub = s.session.declare_subscriber(keys.PLANNER_PROGRESS, on_progress)
     t = threading.Thread(target=lambda: box.setdefault("res", s.pick("cylinder", place_back=False)))
     t.start()
-    time.sleep(0.5)  # the arm is moving to the observation pose (real time)
-    os.kill(s.detector.pid, signal.SIGKILL)
+    assert refine.wait(PICK_TIMEOUT), "the pick never began its second look"
+    sub.undeclare()
+    os.kill(s.detector.pid, signal.SIGKILL)  # before the second look's detect
     killed = time.monotonic()
     t.join(PICK_TIMEOUT)
     res = box["res"]

@@ -195,7 +195,7 @@ def test_every_service_exits_within_2_s_of_sigterm_even_without_its_router(tmp_p
     endpoint, router = start_router(str(tmp_path / "router.log"))
     specs = [
         ("grasp_sim.main", "sim", ["--rate", "10"]),
-        ("grasp_detector.main", "detector", []),  # streaming: busy on every frame
+        ("grasp_detector.main", "detector", ["--stream"]),  # busy on every frame
         ("grasp_angle.main", "angle", []),
         ("grasp_planner.main", "planner", []),
     ]

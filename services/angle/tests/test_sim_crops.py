@@ -1,12 +1,13 @@
-"""The shipped RGB model on a handful of fresh sim crops (needs grasp_sim and MuJoCo)."""
+"""The shipped models on a handful of fresh sim crops (grasp_sim is installed with the tests).
+
+Not skippable: this is the only test of the shipped angle weights on sim crops.
+"""
 
 import os
 
-import numpy as np
-import pytest
-
 os.environ.setdefault("MUJOCO_GL", "egl")
-pytest.importorskip("grasp_sim.world")
+
+import numpy as np  # noqa: E402
 
 from grasp_angle.evaluate import eval_crops, run_kind  # noqa: E402
 from grasp_bus.crops import angle_error_deg  # noqa: E402

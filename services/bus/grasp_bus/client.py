@@ -32,10 +32,13 @@ T = TypeVar("T", bound=msgspec.Struct)
 DEFAULT_TIMEOUT = 5.0
 SUSPECT_S = 30.0  # an instance that timed out is tried last for this long
 # Resources a second instance may answer again after the first failed (no side effects).
-IDEMPOTENT = {"detect", "estimate", "capture", "robot", "truth", "health", "stop"}
+IDEMPOTENT = {"detect", "estimate", "capture", "state", "robot", "truth", "trace", "health", "stop"}
 _WATCH_PERIOD = 0.05
 
 _suspects: dict[str, float] = {}  # instance id -> monotonic time it last failed
+# Bus traffic of this process's calls (round trips, payload bytes each way): a pick reports
+# its share, so its cost on the bus is a number, not a guess.
+STATS = {"calls": 0, "bytes_out": 0, "bytes_in": 0}
 _rr = itertools.count()
 _lock = threading.Lock()
 
@@ -225,6 +228,10 @@ def call(
     for qkey, inst, token in tries:
         start = time.monotonic()
         out = _query(session, qkey, data, timeout, token)
+        with _lock:
+            STATS["calls"] += 1
+            STATS["bytes_out"] += len(data)
+            STATS["bytes_in"] += len(out.ok or out.err or b"")
         if out.ok is not None:
             return decode(out.ok, reply_type)
         if out.err is not None:
@@ -255,18 +262,26 @@ def call_retry(
     timeout: float = DEFAULT_TIMEOUT,
     startup: float = 5.0,
 ) -> T:
-    """Like call(), but retry while no instance is on the bus, for up to ``startup`` s.
+    """Like call(), but keep trying for up to ``startup`` s while nothing can answer.
 
-    Only the "nobody serves this key" case is retried (routes settling at start-up); an
-    instance that went away or timed out fails at once.
+    "Nobody serves this key" is retried for every resource (routes settling at start-up, a
+    service being replaced); an instance that went away or gave zero replies only for
+    idempotent resources (IDEMPOTENT), where asking again cannot repeat an action. Timeouts
+    and error replies are never retried here.
     """
+    try:
+        resource = keys.parse(key)[2]
+    except ValueError:
+        resource = ""
     deadline = time.monotonic() + startup
     while True:
         try:
             return call(session, key, request, reply_type, timeout=timeout)
         except BusError as err:
             nobody = err.code == ErrorCode.NO_REPLY and "no liveliness token" in err.message
-            if not nobody or time.monotonic() > deadline:
+            gone = err.code == ErrorCode.NO_REPLY and err.service != "router"
+            again = nobody or (gone and resource in IDEMPOTENT)
+            if not again or time.monotonic() > deadline:
                 raise
             time.sleep(0.1)
 

@@ -79,7 +79,7 @@ def parse(key_expr: str) -> tuple[str, str, str]:
 
 # Simulator
 SIM_FRAME = key("sim", "frame")
-SIM_STATE = key("sim", "state")
+SIM_STATE = key("sim", "state")  # published stream, and a query for the state now (Zenoh idiom)
 SIM_ROBOT = key("sim", "robot")
 SIM_RESET = key("sim", "reset")
 SIM_CAPTURE = key("sim", "capture")

@@ -18,6 +18,7 @@ from grasp_bus.errors import BusError, ErrorCode
 T = TypeVar("T", bound=msgspec.Struct)
 
 ENCODINGS = ("rgb8", "mono8", "jpeg")
+MAX_DISTRACTORS = 5  # unknown objects a scene may hold (the sim's catalogue has this many)
 MAX_IMAGE_SIDE = 4096
 
 
@@ -247,6 +248,11 @@ class RobotState(Message, kw_only=True, forbid_unknown_fields=True):
     busy: bool = False
     instance: str = ""  # the sim instance that published it (a restarted sim is a new one)
     fault: str = ""  # why the last motion was stopped, if it was
+    scene_seed: int = -1  # the seed of the scene now built
+
+
+class StateRequest(Message, kw_only=True, forbid_unknown_fields=True):
+    """The robot's state now (a few hundred bytes; no frame is rendered for it)."""
 
 
 class ResetRequest(Message, kw_only=True, forbid_unknown_fields=True):
@@ -259,8 +265,8 @@ class ResetRequest(Message, kw_only=True, forbid_unknown_fields=True):
     poses: dict[str, list[float]] | None = None  # name -> (x, y, yaw) instead of the drawn pose
 
     def validate(self) -> None:
-        if not 0 <= self.distractors <= 8:
-            raise _bad(f"distractors must be in 0..8, got {self.distractors}")
+        if not 0 <= self.distractors <= MAX_DISTRACTORS:
+            raise _bad(f"distractors must be in 0..{MAX_DISTRACTORS}, got {self.distractors}")
         if self.seed < 0 or self.seed >= 2**63:
             raise _bad(f"seed must be in 0..2**63-1, got {self.seed}")
 
@@ -561,6 +567,7 @@ class GraspResult(Message, kw_only=True, forbid_unknown_fields=True):
     compute_ms: float = 0.0  # planning + perception (detect/angle calls) wall time
     plan_ms: float = 0.0  # IK and Ruckig alone
     models: dict[str, str] = msgspec.field(default_factory=dict)
+    bus: dict[str, int] = msgspec.field(default_factory=dict)  # calls, bytes_out, bytes_in
 
 
 # --- health ----------------------------------------------------------------------------

@@ -104,6 +104,9 @@ class Service:
         )
 
     def _handle(self, query: zenoh.Query) -> None:
+        if self._closed.is_set():  # queued when close began: end it now (zero replies), so
+            query.drop()  # the caller tries another instance instead of waiting
+            return
         key = str(query.key_expr)
         with self._count_lock:
             self._in_flight += 1
@@ -146,12 +149,16 @@ class Service:
                 self._answered += 1
 
     def close(self) -> None:
-        """Stop answering and withdraw the liveliness token."""
+        """Stop taking queries, answer the ones in flight, then withdraw the liveliness token.
+
+        In that order a caller waiting on this instance gets its reply (it watches the token),
+        and new callers are sent elsewhere as soon as the queryables are gone.
+        """
         self._closed.set()
-        self._token.undeclare()
         for q in self._queryables:
             q.undeclare()
-        self._pool.shutdown(wait=True, cancel_futures=True)
+        self._pool.shutdown(wait=True)
+        self._token.undeclare()
 
 
 class Closeable(Protocol):

@@ -211,7 +211,7 @@ def main(argv: list[str] | None = None) -> int:
                 args.model, args.weights, images, args.iterations, args.verifier
             )
             if not alive_instances(s, "detector"):
-                extra = ["--model", args.model, "--threads", str(args.detector_threads)]
+                extra = ["--model", args.model, "--threads", str(args.detector_threads), "--stream"]
                 if args.weights:
                     extra += ["--weights", args.weights]
                 extra += ["--verifier", args.verifier]

@@ -26,13 +26,19 @@ MAX_MEAN_ABS_DIFF = 1.0  # grey levels: a re-render matches its PNG (PNG is loss
 def distractor_boxes(root: Path, progress: bool = True, limit: int | None = None) -> dict:
     """Re-render ``root``'s scenes; return {"boxes": {image_id: [[x1, y1, x2, y2], ...]}}."""
     os.environ.setdefault("MUJOCO_GL", "egl")
-    from grasp_bus.kinematics import Scara
-    from grasp_sim.dataset import MIN_VISIBLE_PIXELS, camera_pose, render_view, scene_seed
+    from grasp_sim.dataset import (
+        DEFAULT_MAX_DISTRACTORS,
+        MIN_VISIBLE_PIXELS,
+        draw_detection_view,
+        render_view,
+        scene_seed,
+    )
     from grasp_sim.render import FrameRenderer, mask_box, object_masks
     from grasp_sim.world import OBJECT_CLASSES, World
 
     summary = json.loads((root / "summary.json").read_text())
     seed, n = summary["seed"], summary["images"]
+    max_distractors = summary.get("max_distractors", DEFAULT_MAX_DISTRACTORS)
     n = min(n, limit) if limit else n
     records = {}
     for split in ("train", "test"):
@@ -41,7 +47,6 @@ def distractor_boxes(root: Path, progress: bool = True, limit: int | None = None
             records |= {im["id"]: im for im in json.loads(path.read_text())["images"]}
     world = World()
     world.reset(0)
-    kin = Scara.from_description(world.description())
     renderer = FrameRenderer(world)
     out: dict[str, list] = {}
     worst = 0.0
@@ -51,18 +56,12 @@ def distractor_boxes(root: Path, progress: bool = True, limit: int | None = None
             s = scene_seed(seed, i)
             if s != rec["scene_seed"]:
                 raise ValueError(f"{root}: image {i} has scene seed {rec['scene_seed']}, not {s}")
-            rng = np.random.default_rng(s)  # the same draws, in the same order, as the dataset
-            present = [c for c in OBJECT_CLASSES if rng.random() < 0.85] or [
-                str(rng.choice(OBJECT_CLASSES))
-            ]
-            rng.random()  # the draw that decided whether the scene has distractors
-            k = rec["distractors"]
-            if k:
-                rng.integers(1, 3)
-            world.reset(s, objects=present, distractors=k)
-            rgb, seg = render_view(
-                world, renderer, camera_pose(world, kin, rng, (0.22, 0.40), 0.04)
+            # the dataset's own draw of the scene and camera, with the count it recorded
+            view = draw_detection_view(
+                world, s, max_distractors=max_distractors, distractors=rec["distractors"]
             )
+            world.apply(view.scene)
+            rgb, seg = render_view(world, renderer, view.arm_q)
             stored = cv2.cvtColor(cv2.imread(str(root / rec["file_name"])), cv2.COLOR_BGR2RGB)
             diff = float(np.abs(stored.astype(int) - rgb.astype(int)).mean())
             worst = max(worst, diff)

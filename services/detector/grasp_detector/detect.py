@@ -46,7 +46,8 @@ class FasterRCNNDetector:
     ) -> None:
         import torch
 
-        from grasp_detector.model import CLASSES, fuse_for_inference, load_checkpoint
+        from grasp_detector.checkpoint import load_checkpoint
+        from grasp_detector.model import CLASSES, fuse_for_inference
 
         self._torch = torch
         self.classes = CLASSES
@@ -54,7 +55,8 @@ class FasterRCNNDetector:
         self.model = fuse_for_inference(loaded.model)
         self.verifier = None
         if verifier is not None:
-            from grasp_detector.verifier import load_verifier, rescore
+            from grasp_detector.checkpoint import load_verifier
+            from grasp_detector.verifier import rescore
 
             self.verifier = load_verifier(verifier)
             self._rescore = rescore

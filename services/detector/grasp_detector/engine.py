@@ -1,4 +1,7 @@
-"""Training loop, batched prediction and COCO evaluation (pycocotools) for the detector."""
+"""Training loop, schedule, loss guard, batched prediction and COCO evaluation (pycocotools).
+
+The schedule and the non-finite-loss guard serve the verifier's training as well.
+"""
 
 from __future__ import annotations
 
@@ -22,6 +25,21 @@ from grasp_detector.presets import TrainPreset, to_tensor
 
 class NonFiniteLoss(RuntimeError):
     """Training produced a NaN or infinite loss; continuing would only spread it."""
+
+
+def check_finite(
+    loss: torch.Tensor, where: str, parts: dict[str, torch.Tensor] | None = None
+) -> float:
+    """The loss as a float; NonFiniteLoss naming ``where`` (and the parts) if NaN or infinite.
+
+    Called before ``backward()`` by every training loop here (the detector's and the
+    verifier's), so a bad step never reaches the weights.
+    """
+    value = float(loss.detach())
+    if not math.isfinite(value):
+        detail = ", ".join(f"{k}={float(v):.4g}" for k, v in (parts or {}).items())
+        raise NonFiniteLoss(f"non-finite loss at {where}" + (f": {detail}" if detail else ""))
+    return value
 
 
 @dataclass
@@ -187,11 +205,7 @@ def train_one_epoch(
         lr = schedule.step()
         losses = model(imgs, targets)
         loss = sum(losses.values())
-        if not math.isfinite(float(loss.detach())):
-            parts = ", ".join(f"{k}={float(v):.4g}" for k, v in losses.items())
-            raise NonFiniteLoss(
-                f"non-finite loss at epoch {epoch}, step {schedule.steps} (lr {lr:.3g}): {parts}"
-            )
+        check_finite(loss, f"epoch {epoch}, step {schedule.steps} (lr {lr:.3g})", losses)
         optimizer.zero_grad(set_to_none=True)
         loss.backward()
         torch.nn.utils.clip_grad_norm_(model.parameters(), clip_grad)

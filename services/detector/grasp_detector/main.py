@@ -36,8 +36,9 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument(
         "--stream",
         action=argparse.BooleanOptionalAction,
-        default=True,
-        help="detect on grasp/sim/v1/frame and publish on grasp/detector/v1/detections",
+        default=False,
+        help="also detect on grasp/sim/v1/frame and publish on grasp/detector/v1/detections "
+        "(off by default; detect queries always go first: a frame is skipped while one waits)",
     )
     p.add_argument(
         "--score-threshold",
@@ -78,7 +79,7 @@ def main(argv: list[str] | None = None) -> int:
 
     errors: tuple[type[Exception], ...] = (ValueError,)
     if args.model == "faster-rcnn":
-        from grasp_detector.model import CheckpointError
+        from grasp_detector.checkpoint import CheckpointError
 
         errors = (CheckpointError, ValueError)
     try:

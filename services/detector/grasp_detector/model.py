@@ -5,13 +5,12 @@ sized for real time on a CPU at the sim's native 224x224: conv/BN/ReLU stages to
 with stride-16 context added back, a light RPN head, anchors matched to the 15-80 px objects
 of the gripper camera, few proposals at test time. ``vgg16`` is the paper's variant (VGG16
 conv layers to conv5_3, stride 16, 512 channels, the original Faster R-CNN head sizes).
-Nothing is pretrained: no weights can be downloaded here.
+Nothing is pretrained: no weights can be downloaded here. Checkpoints are written and read
+by grasp_detector.checkpoint.
 """
 
 from __future__ import annotations
 
-import hashlib
-import io
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -333,84 +332,6 @@ def build_model(backbone: str = "compact", config: ModelConfig | None = None) ->
     if cfg.roi_pool == "matmul":  # FasterRCNN's constructor insists on MultiScaleRoIAlign
         model.roi_heads.box_roi_pool = MatmulRoIAlign(7, 2)
     return model
-
-
-# --- checkpoints -------------------------------------------------------------------------
-
-
-class CheckpointError(RuntimeError):
-    """A checkpoint that is missing, unreadable or not a grasp-detector checkpoint."""
-
-
-@dataclass
-class LoadedModel:
-    """A model ready for inference and what its checkpoint says about it."""
-
-    model: FasterRCNN
-    model_id: str
-    config: ModelConfig
-    meta: dict[str, Any]
-    path: str
-
-
-def make_model_id(model: nn.Module, backbone: str) -> str:
-    """``faster-rcnn-<backbone>-<8 hex of the weights>``: names exactly what is served."""
-    buf = io.BytesIO()
-    torch.save({k: v.detach().cpu() for k, v in model.state_dict().items()}, buf)
-    return f"faster-rcnn-{backbone}-{hashlib.sha256(buf.getvalue()).hexdigest()[:8]}"
-
-
-def save_checkpoint(
-    path: Path,
-    model: nn.Module,
-    config: ModelConfig,
-    args: dict[str, Any],
-    epoch: int,
-    metrics: dict[str, Any] | None = None,
-    extra: dict[str, Any] | None = None,
-) -> str:
-    """Write a servable checkpoint (weights, config, training args, epoch, metrics)."""
-    model_id = make_model_id(model, config.backbone)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    torch.save(
-        {
-            "format": "grasp-detector/1",
-            "model": model.state_dict(),
-            "config": config.to_dict(),
-            "model_id": model_id,
-            "classes": list(CLASSES),
-            "args": args,
-            "epoch": epoch,
-            "metrics": metrics or {},
-            **(extra or {}),
-        },
-        path,
-    )
-    return model_id
-
-
-def load_checkpoint(path: str | Path) -> LoadedModel:
-    """Rebuild the model a checkpoint describes, in eval mode; raise CheckpointError if bad."""
-    path = Path(path)
-    if not path.is_file():
-        raise CheckpointError(f"no checkpoint at {path}")
-    try:
-        state = torch.load(path, map_location="cpu", weights_only=False)
-    except Exception as err:
-        raise CheckpointError(f"{path} is not a readable torch checkpoint: {err}") from None
-    if not isinstance(state, dict) or state.get("format") != "grasp-detector/1":
-        raise CheckpointError(f"{path} is not a grasp-detector checkpoint")
-    if list(state.get("classes", [])) != list(CLASSES):
-        raise CheckpointError(f"{path} has classes {state.get('classes')}, expected {CLASSES}")
-    config = ModelConfig.from_dict(state["config"])
-    model = build_model(config.backbone, config)
-    try:
-        model.load_state_dict(state["model"])
-    except RuntimeError as err:
-        raise CheckpointError(f"{path} does not match its own config: {err}") from None
-    model.eval()
-    meta = {k: v for k, v in state.items() if k not in ("model",)}
-    return LoadedModel(model, state["model_id"], config, meta, str(path))
 
 
 def fuse_for_inference(model: FasterRCNN) -> FasterRCNN:

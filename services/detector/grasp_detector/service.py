@@ -82,7 +82,9 @@ class DetectorService:
             "frames_done": 0,
             "frames_stale": 0,
             "frames_other": 0,  # another replica's share
+            "frames_yielded": 0,  # skipped because a detect query was waiting or running
         }
+        self._queries_active = 0
         self.instance = instance or uuid.uuid4().hex[:12]
         self._lock = threading.Lock()
         self._closing = threading.Event()
@@ -128,11 +130,16 @@ class DetectorService:
         )
 
     def on_detect(self, req: DetectRequest) -> DetectReply:
-        """The detect query."""
+        """The detect query (the stream skips frames while one is waiting or running)."""
         rgb = image_array(req.image)
         with self._lock:
             self.stats["queries"] += 1
-        return self.run(rgb, seq=req.seq, stamp=req.image.stamp)
+            self._queries_active += 1
+        try:
+            return self.run(rgb, seq=req.seq, stamp=req.image.stamp)
+        finally:
+            with self._lock:
+                self._queries_active -= 1
 
     # --- stream mode -------------------------------------------------------------------
 
@@ -163,6 +170,12 @@ class DetectorService:
                 if not self._my_share(frame.seq):
                     with self._lock:
                         self.stats["frames_other"] += 1
+                    continue
+                with self._lock:
+                    busy = self._queries_active > 0
+                    if busy:
+                        self.stats["frames_yielded"] += 1
+                if busy:  # queries first: the planner waits on them, nobody waits on a frame
                     continue
                 if self.max_frame_age > 0 and time.time() - frame.stamp > self.max_frame_age:
                     with self._lock:

@@ -21,13 +21,16 @@ import shlex
 import shutil
 import sys
 import time
+from dataclasses import dataclass, field
 from pathlib import Path
 
 import numpy as np
 import torch
 from tqdm import tqdm
 
+from grasp_detector.checkpoint import read_state, save_checkpoint
 from grasp_detector.engine import (
+    DetectionSet,
     NonFiniteLoss,
     Schedule,
     concat_sets,
@@ -35,7 +38,7 @@ from grasp_detector.engine import (
     load_split,
     train_one_epoch,
 )
-from grasp_detector.model import BACKBONES, ModelConfig, build_model, save_checkpoint
+from grasp_detector.model import BACKBONES, ModelConfig, build_model
 from grasp_detector.presets import TrainPreset
 
 log = logging.getLogger("grasp-detector.train")
@@ -86,7 +89,7 @@ def get_args_parser() -> argparse.ArgumentParser:
         "--verifier-minutes",
         type=float,
         default=0.0,
-        help="then train the crop verifier (grasp_detector.verifier) this long; 0 = skip",
+        help="then train the crop verifier (grasp_detector.verifier_train) this long; 0 = skip",
     )
     p.add_argument(
         "--verifier-data",
@@ -140,16 +143,29 @@ def write_model_card(path: Path, info: dict) -> None:
     path.write_text("\n".join(lines))
 
 
-def main(argv: list[str] | None = None) -> int:
-    """Train, validate, checkpoint; print a JSON summary on stdout."""
-    args = get_args_parser().parse_args(argv)
-    logging.basicConfig(level="INFO", format="%(asctime)s %(name)s %(levelname)s %(message)s")
-    torch.set_num_threads(args.threads)
-    torch.manual_seed(args.seed)
-    rng = np.random.default_rng(args.seed)
-    roots = args.data or [Path("data/detection")]
-    args.out.mkdir(parents=True, exist_ok=True)
+@dataclass
+class Run:
+    """One training run's state: what main() hands from one stage to the next."""
 
+    args: argparse.Namespace
+    train: DetectionSet
+    val: DetectionSet
+    config: ModelConfig
+    model: torch.nn.Module
+    opt: torch.optim.Optimizer
+    schedule: Schedule
+    rng: np.random.Generator
+    hparams: dict = field(default_factory=dict)
+    start_epoch: int = 1
+    best: float = -1.0
+    t0: float = 0.0
+
+
+def load_data(args: argparse.Namespace, roots: list[Path]) -> tuple[DetectionSet, DetectionSet]:
+    """The train splits of ``roots`` as one set, and the validation set.
+
+    Validation is the test split of the first root; ``--limit`` keeps the first N images.
+    """
     t_load = time.monotonic()
     train = concat_sets([load_split(r, "train") for r in roots])
     val = load_split(roots[0], "test")
@@ -164,11 +180,14 @@ def main(argv: list[str] | None = None) -> int:
         len(val),
         time.monotonic() - t_load,
     )
+    return train, val
 
+
+def make_run(args: argparse.Namespace, train: DetectionSet, val: DetectionSet) -> Run:
+    """Model, optimizer and schedule as the flags say, resumed from ``--resume`` if given."""
+    rng = np.random.default_rng(args.seed)
     config = ModelConfig.for_backbone(args.backbone)
     config.hard_negative_copies = args.hard_negatives
-    n_hard = sum(len(h) for h in train.hard or [])
-    log.info("%d unknown-object boxes as hard negatives (x%d)", n_hard, args.hard_negatives)
     model = build_model(args.backbone, config)
     params = [p for p in model.parameters() if p.requires_grad]
     if args.opt == "sgd":
@@ -185,114 +204,137 @@ def main(argv: list[str] | None = None) -> int:
         total_steps=None if args.minutes else args.epochs * steps_per_epoch,
         minutes=args.minutes,
     )
-    start_epoch, best = 1, -1.0
+    run = Run(args, train, val, config, model, opt, schedule, rng)
     if args.resume:
-        state = torch.load(args.resume, map_location="cpu", weights_only=False)
+        state = read_state(args.resume)
         model.load_state_dict(state["model"])
         opt.load_state_dict(state["optimizer"])
         rng.bit_generator.state = state["rng"]
         schedule.steps = state["steps"]
         schedule.elapsed_before = state["elapsed"]
-        start_epoch, best = state["epoch"] + 1, state["best"]
-    hparams = {k: (str(v) if isinstance(v, Path) else v) for k, v in vars(args).items()}
+        run.start_epoch, run.best = state["epoch"] + 1, state["best"]
+    return run
+
+
+def make_hparams(
+    args: argparse.Namespace, argv: list[str] | None, roots: list[Path], train: DetectionSet
+) -> dict:
+    """What every checkpoint records of the run: flags (plain values), data, command."""
+    hparams = json.loads(json.dumps(vars(args), default=str))  # plain values: paths as str
     hparams["data"] = [str(d) for d in roots]
     hparams["data_seeds"] = [_dataset_seed(r) for r in roots]
     hparams["train_images"] = len(train)
-    hparams["hard_negative_boxes"] = n_hard
-    command = "python -m grasp_detector.train " + " ".join(
+    hparams["hard_negative_boxes"] = sum(len(h) for h in train.hard or [])
+    hparams["command"] = "python -m grasp_detector.train " + " ".join(
         shlex.quote(a) for a in (argv if argv is not None else sys.argv[1:])
     )
-    hparams["command"] = command
-    preset = TrainPreset(dihedral=not args.no_dihedral, color=args.color)
+    return hparams
 
-    t0 = time.monotonic() - (schedule.elapsed_before if args.resume else 0.0)
-    logf = (args.out / "log.jsonl").open("a")
-    epoch = start_epoch - 1
+
+def end_epoch(run: Run, epoch: int, losses: dict, finished: bool, logf) -> dict:
+    """Validate (every --eval-every epochs and at the end), keep best.pt, log, write last.pt."""
+    args, model = run.args, run.model
     val_metrics: dict = {}
+    row = {
+        "epoch": epoch,
+        "steps": run.schedule.steps,
+        "lr": run.opt.param_groups[0]["lr"],
+        "minutes": round((time.monotonic() - run.t0) / 60, 2),
+        **{k: round(v, 5) for k, v in losses.items()},
+    }
+    if epoch % args.eval_every == 0 or finished:
+        val_metrics = evaluate(model, run.val)
+        row |= {
+            "val_map": round(val_metrics["map"], 4),
+            "val_map50": round(val_metrics["map50"], 4),
+        }
+        if val_metrics["map"] > run.best:
+            run.best = val_metrics["map"]
+            save_checkpoint(
+                args.out / "best.pt", model, run.config, run.hparams, epoch, {"val": val_metrics}
+            )
+    logf.write(json.dumps(row) + "\n")
+    logf.flush()
+    log.info("%s", json.dumps(row))
+    torch.save(
+        {
+            "model": model.state_dict(),
+            "optimizer": run.opt.state_dict(),
+            "rng": run.rng.bit_generator.state,
+            "epoch": epoch,
+            "steps": run.schedule.steps,
+            "elapsed": time.monotonic() - run.t0,
+            "best": run.best,
+            "args": run.hparams,
+            "config": run.config.to_dict(),
+        },
+        args.out / "last.pt",
+    )
+    return val_metrics
+
+
+def train_epochs(run: Run) -> tuple[int, dict]:
+    """Epochs until the schedule or --epochs ends: (last epoch, its validation metrics).
+
+    Raises NonFiniteLoss; last.pt then holds the last finite state.
+    """
+    args = run.args
+    preset = TrainPreset(dihedral=not args.no_dihedral, color=args.color)
+    epoch, val_metrics = run.start_epoch - 1, {}
     bar = tqdm(
-        range(start_epoch, args.epochs + 1),
+        range(run.start_epoch, args.epochs + 1),
         desc="train",
         unit="epoch",
         disable=args.no_progress,
         file=sys.stderr,
     )
-    try:
+    with (args.out / "log.jsonl").open("a") as logf:
         for epoch in bar:
             losses = train_one_epoch(
-                model,
-                opt,
-                schedule,
-                train,
+                run.model,
+                run.opt,
+                run.schedule,
+                run.train,
                 preset,
-                rng,
+                run.rng,
                 args.batch_size,
                 epoch,
                 clip_grad=args.clip_grad,
                 progress=not args.no_progress,
             )
-            finished = schedule.done() or epoch == args.epochs
-            row = {
-                "epoch": epoch,
-                "steps": schedule.steps,
-                "lr": opt.param_groups[0]["lr"],
-                "minutes": round((time.monotonic() - t0) / 60, 2),
-                **{k: round(v, 5) for k, v in losses.items()},
-            }
-            if epoch % args.eval_every == 0 or finished:
-                val_metrics = evaluate(model, val)
-                row |= {
-                    "val_map": round(val_metrics["map"], 4),
-                    "val_map50": round(val_metrics["map50"], 4),
-                }
+            finished = run.schedule.done() or epoch == args.epochs
+            validated = end_epoch(run, epoch, losses, finished, logf)
+            if validated:
+                val_metrics = validated
                 bar.set_postfix(loss=f"{losses['loss']:.3f}", map=f"{val_metrics['map']:.3f}")
-                if val_metrics["map"] > best:
-                    best = val_metrics["map"]
-                    save_checkpoint(
-                        args.out / "best.pt", model, config, hparams, epoch, {"val": val_metrics}
-                    )
-            logf.write(json.dumps(row) + "\n")
-            logf.flush()
-            log.info("%s", json.dumps(row))
-            torch.save(
-                {
-                    "model": model.state_dict(),
-                    "optimizer": opt.state_dict(),
-                    "rng": rng.bit_generator.state,
-                    "epoch": epoch,
-                    "steps": schedule.steps,
-                    "elapsed": time.monotonic() - t0,
-                    "best": best,
-                    "args": hparams,
-                    "config": config.to_dict(),
-                },
-                args.out / "last.pt",
-            )
             if finished:
                 break
-    except NonFiniteLoss as err:
-        log.error("%s: stopping; last.pt holds the last finite state", err)
-        return 1
-    finally:
-        logf.close()
-    minutes = (time.monotonic() - t0) / 60
+    return epoch, val_metrics
+
+
+def finish(run: Run, epoch: int, val_metrics: dict) -> dict:
+    """final.pt, the model card and --export; the summary main() prints."""
+    args, model = run.args, run.model
+    minutes = (time.monotonic() - run.t0) / 60
     if not val_metrics:
-        val_metrics = evaluate(model, val)
-    extra = {"train_minutes": round(minutes, 2), "epochs_run": epoch, "steps": schedule.steps}
+        val_metrics = evaluate(model, run.val)
+    steps = run.schedule.steps
+    extra = {"train_minutes": round(minutes, 2), "epochs_run": epoch, "steps": steps}
     model_id = save_checkpoint(
-        args.out / "final.pt", model, config, hparams, epoch, {"val": val_metrics}, extra
+        args.out / "final.pt", model, run.config, run.hparams, epoch, {"val": val_metrics}, extra
     )
     card = {
         "model_id": model_id,
         "backbone": args.backbone,
-        "command": command,
-        "data": hparams["data"],
-        "data_seeds": hparams["data_seeds"],
-        "train_images": len(train),
-        "val_images": len(val),
-        "hard_negative_boxes": n_hard,
+        "command": run.hparams["command"],
+        "data": run.hparams["data"],
+        "data_seeds": run.hparams["data_seeds"],
+        "train_images": len(run.train),
+        "val_images": len(run.val),
+        "hard_negative_boxes": run.hparams["hard_negative_boxes"],
         "hard_negative_copies": args.hard_negatives,
         "epochs_run": epoch,
-        "steps": schedule.steps,
+        "steps": steps,
         "batch_size": args.batch_size,
         "train_minutes": minutes,
         "machine": f"{os.cpu_count()}-core CPU",
@@ -308,6 +350,29 @@ def main(argv: list[str] | None = None) -> int:
         shutil.copyfile(args.out / "MODEL_CARD.md", args.export.parent / "MODEL_CARD.md")
     summary = {k: card[k] for k in ("model_id", "epochs_run", "steps", "train_minutes", "val")}
     summary["checkpoint"] = str(args.export or args.out / "final.pt")
+    return summary
+
+
+def main(argv: list[str] | None = None) -> int:
+    """Train, validate, checkpoint; print a JSON summary on stdout."""
+    args = get_args_parser().parse_args(argv)
+    logging.basicConfig(level="INFO", format="%(asctime)s %(name)s %(levelname)s %(message)s")
+    torch.set_num_threads(args.threads)
+    torch.manual_seed(args.seed)
+    roots = args.data or [Path("data/detection")]
+    args.out.mkdir(parents=True, exist_ok=True)
+    train, val = load_data(args, roots)
+    n_hard = sum(len(h) for h in train.hard or [])
+    log.info("%d unknown-object boxes as hard negatives (x%d)", n_hard, args.hard_negatives)
+    run = make_run(args, train, val)
+    run.hparams = make_hparams(args, argv, roots, train)
+    run.t0 = time.monotonic() - (run.schedule.elapsed_before if args.resume else 0.0)
+    try:
+        epoch, val_metrics = train_epochs(run)
+    except NonFiniteLoss as err:
+        log.error("%s: stopping; last.pt holds the last finite state", err)
+        return 1
+    summary = finish(run, epoch, val_metrics)
     if args.verifier_minutes > 0:
         summary["verifier"] = train_verifier(args)
     print(json.dumps(summary))
@@ -315,8 +380,8 @@ def main(argv: list[str] | None = None) -> int:
 
 
 def train_verifier(args: argparse.Namespace) -> dict:
-    """The second stage, in the same command: grasp_detector.verifier on its own datasets."""
-    from grasp_detector import verifier
+    """The second stage, in the same command: grasp_detector.verifier_train on its datasets."""
+    from grasp_detector import verifier_train
 
     if not args.verifier_data or args.verifier_val is None:
         raise SystemExit("--verifier-minutes needs --verifier-data DIR and --verifier-val DIR")
@@ -327,7 +392,10 @@ def train_verifier(args: argparse.Namespace) -> dict:
     vargs += ["--out", str(args.out / "verifier.pt")]
     if args.no_progress:
         vargs.append("--no-progress")
-    res = verifier.train(verifier.get_args_parser().parse_args(vargs))
+    try:
+        res = verifier_train.train(verifier_train.get_args_parser().parse_args(vargs))
+    except NonFiniteLoss as err:
+        raise SystemExit(f"verifier training stopped: {err} (the detector is saved)") from None
     if args.export:
         shutil.copyfile(args.out / "verifier.pt", args.export.parent / "verifier.pt")
         res["path"] = str(args.export.parent / "verifier.pt")

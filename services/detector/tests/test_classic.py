@@ -3,8 +3,8 @@
 import numpy as np
 import pytest
 
+from grasp_detector.boxes import iou
 from grasp_detector.classic import MODEL_ID, ClassicDetector
-from grasp_detector.evaluate import iou
 
 
 @pytest.mark.parametrize("seed", [7, 8])

@@ -2,7 +2,7 @@
 
 import numpy as np
 
-from grasp_detector.evaluate import coco_with_ignore, confusion, false_positives, match_ignoring
+from grasp_detector.metrics import coco_with_ignore, confusion, false_positives, match_ignoring
 
 
 class _Data:

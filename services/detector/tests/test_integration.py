@@ -52,7 +52,7 @@ def _detect(session, frame, retry=False):
 
 
 def test_detect_and_stream_on_sim_frames(router, session, sim, tmp):
-    det = start_service("grasp_detector.main", router, "detector", [], tmp)
+    det = start_service("grasp_detector.main", router, "detector", ["--stream"], tmp)
     try:
         frame = _scene(session, 7)
         rep = _detect(session, frame, retry=True)

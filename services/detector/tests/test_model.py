@@ -4,15 +4,8 @@ import pytest
 import torch
 from torchvision.ops import roi_align
 
-from grasp_detector.model import (
-    CheckpointError,
-    MatmulRoIAlign,
-    ModelConfig,
-    build_model,
-    fuse_for_inference,
-    load_checkpoint,
-    save_checkpoint,
-)
+from grasp_detector.checkpoint import CheckpointError, load_checkpoint, save_checkpoint
+from grasp_detector.model import MatmulRoIAlign, ModelConfig, build_model, fuse_for_inference
 
 
 def test_matmul_roi_align_equals_torchvision():

@@ -1,5 +1,6 @@
 """DetectorService in-process on a real router: detect, clear errors for bad input, stream."""
 
+import threading
 import time
 
 import numpy as np
@@ -25,18 +26,31 @@ RGB = np.random.default_rng(0).integers(0, 255, (224, 224, 3), dtype=np.uint8)
 
 
 class StubDetector:
-    """Reports the mean pixel value as the score of one fixed box: shows which image it saw."""
+    """Reports the mean pixel value as the score of one fixed box: shows which image it saw.
+
+    With a ``gate`` (a threading.Event) each detect() waits until the gate is open, so a test
+    decides when the model is busy instead of guessing how long anything takes.
+    """
 
     model_id = "stub-v0"
 
-    def __init__(self, delay=0.0):
-        self.delay = delay
+    def __init__(self, gate=None):
+        self.gate = gate
         self.calls = 0
 
     def detect(self, rgb, score_threshold=None):
         self.calls += 1
-        time.sleep(self.delay)
+        if self.gate is not None:
+            self.gate.wait(timeout=60)
         return [Detection(label="toroid", score=float(rgb.mean()) / 255, box=[1, 2, 3, 4])]
+
+
+def _wait(cond, what, timeout=20.0):
+    """Poll ``cond`` until it holds; fail naming ``what`` after a generous ``timeout``."""
+    deadline = time.monotonic() + timeout
+    while not cond():
+        assert time.monotonic() < deadline, f"timed out waiting for {what}"
+        time.sleep(0.01)
 
 
 @pytest.fixture
@@ -144,51 +158,61 @@ def test_jpeg_of_wrong_size_is_refused():
 
 
 def test_stream_publishes_detections_for_frames(service, session):
+    """One detection per streamed frame, in order, from the model (frames sent one at a time,
+    each after the previous one's detections, so the one-slot buffer never replaces any)."""
     got = []
     sub = session.declare_subscriber(
         keys.DETECTOR_DETECTIONS, lambda s: got.append(decode(s.payload.to_bytes(), DetectReply))
     )
     pub = session.declare_publisher(keys.SIM_FRAME)
-    time.sleep(0.3)
-    for seq in range(1, 6):
-        pub.put(encode(_frame(seq)))
-        time.sleep(0.05)
-    deadline = time.monotonic() + 5
-    while len(got) < 5 and time.monotonic() < deadline:
-        time.sleep(0.05)
-    sub.undeclare()
-    pub.undeclare()
+    try:
+        _wait(lambda: pub.matching_status.matching, "the service to subscribe to frames")
+        for seq in range(1, 6):
+            pub.put(encode(_frame(seq)))
+            _wait(lambda n=seq: len(got) >= n, f"the detections of frame {seq}")
+    finally:
+        sub.undeclare()
+        pub.undeclare()
     assert [r.seq for r in got] == [1, 2, 3, 4, 5]
     assert all(r.model == "stub-v0" and r.stamp > 0 for r in got)
 
 
 def test_stream_keeps_only_the_latest_frame(router):
-    """A slow model sees the newest frame, never a backlog; stale frames are dropped."""
+    """A busy model sees the newest frame next, never a backlog; stale frames are dropped.
+
+    The model is held busy by a gate the test opens, so what happens does not depend on
+    how fast anything runs.
+    """
     from grasp_bus.config import make_config
 
     with zenoh.open(make_config(connect=[router], connect_timeout=10)) as s:
-        det = StubDetector(delay=0.3)
-        svc = DetectorService(s, det, stream=True, max_frame_age=5.0)
+        gate = threading.Event()
+        det = StubDetector(gate=gate)
         got = []
         sub = s.declare_subscriber(
             keys.DETECTOR_DETECTIONS,
             lambda x: got.append(decode(x.payload.to_bytes(), DetectReply)),
         )
+        svc = DetectorService(s, det, stream=True, max_frame_age=60.0)
         pub = s.declare_publisher(keys.SIM_FRAME)
-        time.sleep(0.3)
-        pub.put(encode(_frame(1, stamp=time.time() - 60)))  # stale: dropped
-        time.sleep(0.2)
-        for seq in range(2, 22):  # 20 frames in ~0.2 s while each detection takes 0.3 s
-            pub.put(encode(_frame(seq)))
-            time.sleep(0.01)
-        time.sleep(1.5)
-        sub.undeclare()
-        pub.undeclare()
-        svc.close()
-    seqs = [r.seq for r in got]
-    assert 1 not in seqs and svc.stats["frames_stale"] == 1
-    assert seqs[-1] == 21 and len(seqs) <= 4, seqs  # the first, maybe one more, the last
-    assert seqs == sorted(seqs)
+        try:
+            _wait(lambda: pub.matching_status.matching, "the service to subscribe to frames")
+            pub.put(encode(_frame(1, stamp=time.time() - 3600)))  # an hour old: stale
+            _wait(lambda: svc.stats["frames_stale"] == 1, "the stale frame to be dropped")
+            pub.put(encode(_frame(2)))
+            _wait(lambda: det.calls == 1, "the model to start on frame 2")  # now it is busy
+            for seq in range(3, 22):  # 19 frames while the model works on frame 2
+                pub.put(encode(_frame(seq)))
+            _wait(lambda: svc.stats["frames_in"] == 21, "every frame to reach the service")
+            gate.set()
+            _wait(lambda: any(r.seq == 21 for r in got), "the detections of the latest frame")
+        finally:
+            gate.set()
+            sub.undeclare()
+            pub.undeclare()
+            svc.close()
+    assert [r.seq for r in got] == [2, 21]  # frames 3..20 were replaced while it was busy
+    assert det.calls == 2 and svc.stats["frames_stale"] == 1  # the stale one never detected
 
 
 def test_service_survives_a_detector_error(session):

@@ -32,3 +32,13 @@ def test_train_command_makes_detector_and_verifier(tmp_path, capsys):
     import numpy as np
 
     assert isinstance(det.detect(np.zeros((224, 224, 3), np.uint8)), list)
+    # the run folder's last.pt (optimizer, rng state, args) resumes under weights_only=True
+    run = tmp_path / "run"
+    rc = main(
+        [
+            "--data", str(data), "--epochs", "2", "--batch-size", "4", "--threads", "1",
+            "--out", str(run), "--resume", str(run / "last.pt"), "--no-progress",
+        ]
+    )  # fmt: skip
+    assert rc == 0
+    assert json.loads(capsys.readouterr().out.strip().splitlines()[-1])["epochs_run"] == 2

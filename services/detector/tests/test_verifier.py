@@ -1,21 +1,16 @@
 """The crop verifier: crop geometry, training on sim data, checkpoints, rescoring."""
 
+import argparse
+from pathlib import Path
+
 import numpy as np
 import pytest
 import torch
 
-from grasp_detector.model import CheckpointError
-from grasp_detector.verifier import (
-    CROP,
-    DEFAULT_VERIFIER,
-    LABELS,
-    VerifierNet,
-    crop_boxes,
-    load_verifier,
-    rescore,
-    sample_image,
-    save_verifier,
-)
+from grasp_detector.checkpoint import CheckpointError, load_verifier, save_verifier
+from grasp_detector.engine import DetectionSet, NonFiniteLoss
+from grasp_detector.verifier import CROP, DEFAULT_VERIFIER, LABELS, VerifierNet, crop_boxes, rescore
+from grasp_detector.verifier_train import fit, sample_image
 
 
 def test_crop_is_centred_and_black_beyond_the_frame():
@@ -90,3 +85,26 @@ def test_shipped_verifier_is_small_and_documented():
     v = load_verifier(DEFAULT_VERIFIER)
     assert v.meta["train_minutes"] > 0 and v.meta["data"]
     assert v.model_id in (WEIGHTS_DIR / "MODEL_CARD.md").read_text()
+
+
+def test_training_stops_at_a_non_finite_loss_before_the_step():
+    n = 2
+    data = DetectionSet(
+        images=[np.zeros((224, 224, 3), np.uint8)] * n,
+        boxes=[np.array([[50, 50, 80, 80]], np.float32)] * n,
+        labels=[np.array([1])] * n,
+        image_ids=list(range(n)),
+        records=[{}] * n,
+        coco={},
+        path=Path("."),
+        hard=[np.zeros((0, 4), np.float32)] * n,
+        truncation=[np.zeros(1, np.float32)] * n,
+    )
+    net = VerifierNet((8, 16, 16))
+    with torch.no_grad():
+        net.head[-1].bias.fill_(float("nan"))
+    before = [p.detach().clone() for p in net.features.parameters()]
+    args = argparse.Namespace(lr=4e-3, minutes=1.0, batch=128, no_progress=True)
+    with pytest.raises(NonFiniteLoss, match="verifier epoch 1, step 1"):
+        fit(net, data, args, np.random.default_rng(0))
+    assert all(torch.equal(a, b) for a, b in zip(before, net.features.parameters(), strict=True))

@@ -183,6 +183,7 @@ def _result_dict(res: GraspResult) -> dict:
             "service": res.error.service,
         },
         "models": res.models,
+        "bus": res.bus,
     }
 
 

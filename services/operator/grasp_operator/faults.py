@@ -56,6 +56,7 @@ TARGETS = ("sim", "detector", "angle", "planner", "router")
 STRIKE_STAGE = {"detector": "refine", "angle": "refine"}
 SIGNALS = {"KILL": signal.SIGKILL, "STOP": signal.SIGSTOP}
 HANG_S = 30.0  # a CLI that has not returned this long after the fault is a hang
+LINK_DOWN_S = 3.0  # how long a network link stays cut
 
 
 class Watch:
@@ -252,7 +253,8 @@ class Bench:
         )
         t_watch = t_ret  # the arm is watched for 3 s after this (the return, or the resume)
         if sig == "STOP" or resume is not None:
-            time.sleep(max(0.0, a.resume_after - (time.monotonic() - t_fault)))
+            held = LINK_DOWN_S if sig == "LINK" else a.resume_after
+            time.sleep(max(0.0, held - (time.monotonic() - t_fault)))
             t_watch = time.monotonic()
             if resume is not None:
                 resume()

@@ -14,17 +14,17 @@ import logging
 import math
 import threading
 import time
-from collections.abc import Iterator
-from contextlib import contextmanager, suppress
+from contextlib import suppress
+from dataclasses import dataclass, field
 
 import numpy as np
 import zenoh
 
 from grasp_bus import keys
+from grasp_bus.client import STATS as client_stats
 from grasp_bus.client import call, call_retry
 from grasp_bus.crops import square_crop
 from grasp_bus.errors import BusError, ErrorCode
-from grasp_bus.grasping import APPROACH_Z, LIFT, grasp_height, grasp_yaw, lift_for_height
 from grasp_bus.kinematics import Scara
 from grasp_bus.messages import (
     AngleReply,
@@ -45,21 +45,28 @@ from grasp_bus.messages import (
     PickProgress,
     ResetRequest,
     RobotDescription,
+    RobotState,
     SceneReply,
     Stage,
+    StateRequest,
     StopReply,
     StopRequest,
     encode,
 )
 from grasp_bus.motion import MotionCaller
 from grasp_bus.presence import presence_of
-from grasp_planner.camera import image_angle_to_yaw, pixel_to_plane, world_to_pixel
+from grasp_planner.camera import world_to_pixel
+from grasp_planner.decisions import (
+    above_pose,
+    box_on_table,
+    choose,
+    grasp_and_lift,
+    look_pose,
+    world_yaw,
+)
 from grasp_planner.trajectory import Limits, Plan, hold, plan
 
 log = logging.getLogger("grasp-planner")
-
-REFINE_Z = 0.26  # TCP height of the second look, camera straight above the object
-MIN_SCORE = 0.5
 
 
 class Timeouts:
@@ -69,6 +76,36 @@ class Timeouts:
     detect = 3.0
     angle = 3.0
     motion_margin = 10.0
+
+
+@dataclass
+class PickRun:
+    """Everything one pick has learned so far; each stage reads and extends it."""
+
+    req: GraspRequest
+    res: GraspResult = field(init=False)
+    stage: str = ""
+    detail: str = ""
+    params: dict = field(default_factory=dict)
+    kin: Scara | None = None
+    limits: Limits | None = None
+    dt: float = 0.01
+    z_obj: float = 0.0
+    q: np.ndarray | None = None
+    frame: Frame | None = None
+    target: Detection | None = None
+    xy: np.ndarray | None = None
+    yaw: float | None = None
+    q_above: np.ndarray | None = None
+    q_grasp: np.ndarray | None = None
+    q_lift: np.ndarray | None = None
+    plan_s: float = 0.0
+    perception_s: float = 0.0
+
+    def __post_init__(self) -> None:
+        self.res = GraspResult(
+            success=False, object=self.req.object, gripper=self.req.gripper or "?", stages=[]
+        )
 
 
 class Picker:
@@ -165,162 +202,43 @@ class Picker:
                     ErrorCode.BAD_REQUEST,
                     f"the requester's liveliness token {req.owner} is not on the bus",
                 )
-            return self._pick(req)
+            return self._run(PickRun(req))
         finally:
             self._current = None
             self._requester = ""
             self._busy.release()
 
-    def _pick(self, req: GraspRequest) -> GraspResult:
-        t0 = time.monotonic()
-        stages: list[Stage] = []
-        acc = {"plan": 0.0, "perception": 0.0}
-        res = GraspResult(
-            success=False, object=req.object, gripper=req.gripper or "?", stages=stages
-        )
-
-        current = {"stage": ""}
-
-        def publish(name: str, event: str, ok: bool = True, dur: float = 0.0, detail: str = ""):
-            msg = PickProgress(
-                object=req.object,
-                stage=name,
-                event=event,
-                ok=ok,
-                duration_s=dur,
-                detail=detail,
-                stamp=time.time(),
-            )
-            with suppress(zenoh.ZError):  # informative only: the result carries the stages too
-                self._progress.put(encode(msg))
-
-        @contextmanager
-        def stage(name: str) -> Iterator[dict]:
-            info = {"detail": ""}
-            current["stage"] = name
-            publish(name, "start")
-            s0 = time.monotonic()
-            ok = False
-            try:
-                yield info
-                ok = True
-            finally:
-                dur = time.monotonic() - s0
-                stages.append(Stage(name=name, duration_s=dur, ok=ok, detail=info["detail"]))
-                publish(name, "end", ok, dur, info["detail"])
-
-        def timed_plan(q0: np.ndarray, q1: np.ndarray) -> Plan:
-            p0 = time.perf_counter()
-            try:
-                return plan(q0, q1, limits, dt)
-            finally:
-                acc["plan"] += time.perf_counter() - p0
-
-        def perceive(fn, *a):
-            p0 = time.perf_counter()
-            try:
-                return fn(*a)
-            finally:
-                acc["perception"] += time.perf_counter() - p0
-
+    def _run(self, run: PickRun) -> GraspResult:
+        """The stages in order; the first failure ends the pick (the arm told to stop first)."""
+        req, res = run.req, run.res
+        t0, bus0 = time.monotonic(), dict(client_stats)
+        stages = [
+            ("describe", self._describe),
+            ("observe", self._observe),
+            ("detect", self._detect_target),
+            ("locate", self._locate_target),
+            *([("refine", self._refine)] if req.refine else []),
+            ("approach", self._approach),
+            ("descend", self._descend),
+            ("close", self._close),
+            ("lift", self._lift),
+            ("verify", self._verify),
+            *([("place", self._place)] if req.place_back else []),
+        ]
         try:
-            with stage("describe") as st:
-                desc = self._sim("robot", None, RobotDescription)
-                if req.gripper and req.gripper != desc.gripper:
-                    seed = self._sim("capture", CaptureRequest(), Frame).scene_seed
-                    self._sim(
-                        "reset", ResetRequest(seed=max(seed, 0), gripper=req.gripper), SceneReply
-                    )
-                    desc = self._sim("robot", None, RobotDescription)
-                    st["detail"] = (
-                        f"tool change to the {req.gripper}-finger gripper (scene {seed} rebuilt)"
-                    )
-                params = desc.params
-                kin = Scara.from_description(params)
-                limits = Limits.from_scara(kin, self.speed)
-                dt = desc.control_dt
-                res.gripper = desc.gripper
-                q_obs = np.asarray(params["observation_pose"], dtype=float)
-            with stage("observe") as st:
-                frame = self._sim("capture", CaptureRequest(), Frame)
-                q = np.asarray(frame.arm_q)
-                self._gripper("open")
-                if np.abs(q - q_obs).max() > 1e-3:
-                    q = np.asarray(self._execute(timed_plan(q, q_obs)).final_q)
-                frame = self._sim("capture", CaptureRequest(), Frame)
-            with stage("detect") as st:
-                dets = perceive(self._detect, frame)
-                res.models["detector"] = dets.model
-                target = self._choose(dets.detections, req.object)
-                st["detail"] = (
-                    f"{target.label} {target.score:.2f} at {[round(v) for v in target.box]}"
-                )
-            z_obj = float(params["objects"][req.object]["rest_z"])
-            with stage("locate") as st:
-                xy, yaw = self._locate(frame, target, req.object, z_obj, res, perceive)
-                q_above = self._reachable(kin, params, req.object, xy, yaw, q)
-                st["detail"] = f"({xy[0]:.3f}, {xy[1]:.3f}) m" + (
-                    f", yaw {math.degrees(yaw):.1f} deg" if yaw is not None else ""
-                )
-            if req.refine:
-                with stage("refine") as st:
-                    q_look = self._look_pose(kin, params, xy, q_above)
-                    if q_look is None:
-                        st["detail"] = "skipped: no arm pose puts the camera above the object"
-                    else:
-                        q = np.asarray(self._execute(timed_plan(q, q_look)).final_q)
-                        frame = self._sim("capture", CaptureRequest(), Frame)
-                        dets = perceive(self._detect, frame)
-                        expect = world_to_pixel(frame.camera, np.array([xy[0], xy[1], z_obj]))
-                        target = self._choose(dets.detections, req.object, near=expect)
-                        xy, yaw = self._locate(frame, target, req.object, z_obj, res, perceive)
-                        q_above = self._reachable(kin, params, req.object, xy, yaw, q)
-                        st["detail"] = f"({xy[0]:.3f}, {xy[1]:.3f}) m"
-            res.position = [float(xy[0]), float(xy[1]), z_obj]
-            res.yaw_deg = None if yaw is None else math.degrees(yaw)
-            q_grasp = q_above.copy()
-            q_grasp[2] = lift_for_height(params, grasp_height(params))
-            q_lift = q_grasp.copy()
-            q_lift[2] = lift_for_height(params, grasp_height(params) + LIFT)
-            with stage("approach"):
-                q = np.asarray(self._execute(timed_plan(q, q_above)).final_q)
-            with stage("descend"):
-                q = np.asarray(self._execute(timed_plan(q, q_grasp)).final_q)
-            with stage("close") as st:
-                g = self._gripper("close")
-                st["detail"] = f"opening {g.opening * 1000:.1f} mm, holds {g.held}"
-                if g.held != req.object:
-                    raise BusError(
-                        ErrorCode.FAILED,
-                        f"the gripper closed on {g.held or 'nothing'}, not the {req.object}",
-                    )
-            with stage("lift"):
-                q = np.asarray(self._execute(timed_plan(q, q_lift)).final_q)
-            with stage("verify") as st:
-                rep = self._execute(hold(q, req.hold_s, dt))
-                res.held = rep.held
-                st["detail"] = f"holds {rep.held} after {req.hold_s:.1f} s"
-                if rep.held != req.object:
-                    raise BusError(
-                        ErrorCode.FAILED,
-                        f"the {req.object} slipped: the gripper "
-                        f"holds {rep.held or 'nothing'} after lifting",
-                    )
-            if req.place_back:
-                with stage("place"):
-                    q = np.asarray(self._execute(timed_plan(q, q_grasp)).final_q)
-                    self._gripper("open")
-                    q = np.asarray(self._execute(timed_plan(q, q_above)).final_q)
+            for name, fn in stages:
+                self._stage(run, name, fn)
             res.success = True  # only now: every stage it ran succeeded, place included
         except BusError as err:
             self._stop_arm()
-            res.error = _error_info(current["stage"], str(err.code), err.message, err.service)
+            res.error = _error_info(run.stage, str(err.code), err.message, err.service)
         except ValueError as err:  # IK / planning failures
             self._stop_arm()
-            res.error = _error_info(current["stage"], str(ErrorCode.OUT_OF_LIMITS), str(err), "")
+            res.error = _error_info(run.stage, str(ErrorCode.OUT_OF_LIMITS), str(err), "")
         res.cycle_s = time.monotonic() - t0
-        res.plan_ms = acc["plan"] * 1000
-        res.compute_ms = (acc["plan"] + acc["perception"]) * 1000
+        res.plan_ms = run.plan_s * 1000
+        res.compute_ms = (run.plan_s + run.perception_s) * 1000
+        res.bus = {k: client_stats[k] - bus0[k] for k in client_stats}
         log.info(
             "pick %s with %s: %s in %.2f s%s",
             req.object,
@@ -331,77 +249,154 @@ class Picker:
         )
         return res
 
-    # --- steps ---------------------------------------------------------------------------------
-
-    @staticmethod
-    def _choose(
-        dets: list[Detection], name: str, near: tuple[float, float] | None = None
-    ) -> Detection:
-        cands = [d for d in dets if d.label == name and d.score >= MIN_SCORE]
-        if not cands:
-            seen = ", ".join(f"{d.label} {d.score:.2f}" for d in dets) or "nothing"
-            raise BusError(ErrorCode.NOT_FOUND, f"no {name} in view (the detector saw: {seen})")
-        if near is None:
-            return max(cands, key=lambda d: d.score)
-
-        def dist(d: Detection) -> float:
-            return math.hypot(
-                (d.box[0] + d.box[2]) / 2 - near[0], (d.box[1] + d.box[3]) / 2 - near[1]
-            )
-
-        return min(cands, key=dist)
-
-    def _locate(
-        self, frame: Frame, det: Detection, name: str, z_obj: float, res: GraspResult, perceive
-    ) -> tuple[np.ndarray, float | None]:
-        u, v = (det.box[0] + det.box[2]) / 2, (det.box[1] + det.box[3]) / 2
-        p = pixel_to_plane(frame.camera, u, v, z_obj)
-        yaw = None
-        if name == "parallelepiped":
-            a = perceive(self._angle, frame, det.box)
-            res.models["angle"] = a.model
-            yaw = image_angle_to_yaw(frame.camera, a.angle_deg)
-        return p[:2], yaw
-
-    @staticmethod
-    def _reachable(
-        kin: Scara, params: dict, name: str, xy: np.ndarray, yaw: float | None, q_ref: np.ndarray
-    ) -> np.ndarray:
-        tool_yaw, sym = grasp_yaw(params, name, yaw or 0.0)
+    def _stage(self, run: PickRun, name: str, fn) -> None:
+        """Run one stage: publish its start and end, time it, record it in the result."""
+        run.stage, run.detail = name, ""
+        self._publish(run, name, "start")
+        s0, ok = time.monotonic(), False
         try:
-            q_above = kin.ik(
-                float(xy[0]), float(xy[1]), APPROACH_Z, tool_yaw, yaw_symmetry=sym, q_ref=q_ref
-            )
-            kin.ik(
-                float(xy[0]),
-                float(xy[1]),
-                grasp_height(params),
-                tool_yaw,
-                yaw_symmetry=sym,
-                q_ref=q_above,
-            )
-        except ValueError as err:
+            fn(run)
+            ok = True
+        finally:
+            dur = time.monotonic() - s0
+            run.res.stages.append(Stage(name=name, duration_s=dur, ok=ok, detail=run.detail))
+            self._publish(run, name, "end", ok, dur, run.detail)
+
+    def _publish(self, run, name, event, ok=True, dur=0.0, detail="") -> None:
+        msg = PickProgress(
+            object=run.req.object,
+            stage=name,
+            event=event,
+            ok=ok,
+            duration_s=dur,
+            detail=detail,
+            stamp=time.time(),
+        )
+        with suppress(zenoh.ZError):  # informative only: the result carries the stages too
+            self._progress.put(encode(msg))
+
+    # --- motion and perception helpers -------------------------------------------------------
+
+    def _move(self, run: PickRun, q1: np.ndarray) -> None:
+        """Plan (timed) and execute a motion from where the arm is to ``q1``."""
+        p0 = time.perf_counter()
+        try:
+            p = plan(run.q, q1, run.limits, run.dt)
+        finally:
+            run.plan_s += time.perf_counter() - p0
+        run.q = np.asarray(self._execute(p).final_q)
+
+    def _look(self, run: PickRun) -> Frame:
+        """A frame now, with the camera pose it was taken from."""
+        frame = self._sim("capture", CaptureRequest(), Frame)
+        run.q = np.asarray(frame.arm_q)
+        return frame
+
+    def _perceive(self, run: PickRun, fn, *a):
+        p0 = time.perf_counter()
+        try:
+            return fn(*a)
+        finally:
+            run.perception_s += time.perf_counter() - p0
+
+    def _where(self, run: PickRun, frame: Frame, det: Detection) -> None:
+        """Position (and, for the parallelepiped, yaw) of the chosen detection."""
+        run.xy = box_on_table(frame.camera, det, run.z_obj)
+        run.yaw = None
+        if run.req.object == "parallelepiped":
+            a = self._perceive(run, self._angle, frame, det.box)
+            run.res.models["angle"] = a.model
+            run.yaw = world_yaw(frame.camera, a.angle_deg)
+        run.q_above = above_pose(run.kin, run.params, run.req.object, run.xy, run.yaw, run.q)
+
+    # --- the stages ---------------------------------------------------------------------------
+
+    def _describe(self, run: PickRun) -> None:
+        req = run.req
+        desc = self._sim("robot", None, RobotDescription)
+        if req.gripper and req.gripper != desc.gripper:
+            seed = self._sim("state", StateRequest(), RobotState).scene_seed
+            self._sim("reset", ResetRequest(seed=max(seed, 0), gripper=req.gripper), SceneReply)
+            desc = self._sim("robot", None, RobotDescription)
+            run.detail = f"tool change to the {req.gripper}-finger gripper (scene {seed} rebuilt)"
+        run.params = desc.params
+        run.kin = Scara.from_description(run.params)
+        run.limits = Limits.from_scara(run.kin, self.speed)
+        run.dt = desc.control_dt
+        run.res.gripper = desc.gripper
+        run.z_obj = float(run.params["objects"][req.object]["rest_z"])
+
+    def _observe(self, run: PickRun) -> None:
+        run.q = np.asarray(self._sim("state", StateRequest(), RobotState).q)
+        self._gripper("open")
+        q_obs = np.asarray(run.params["observation_pose"], dtype=float)
+        if np.abs(run.q - q_obs).max() > 1e-3:
+            self._move(run, q_obs)
+        run.frame = self._look(run)
+
+    def _detect_target(self, run: PickRun) -> None:
+        dets = self._perceive(run, self._detect, run.frame)
+        run.res.models["detector"] = dets.model
+        run.target = choose(dets.detections, run.req.object)
+        t = run.target
+        run.detail = f"{t.label} {t.score:.2f} at {[round(v) for v in t.box]}"
+
+    def _locate_target(self, run: PickRun) -> None:
+        self._where(run, run.frame, run.target)
+        run.detail = f"({run.xy[0]:.3f}, {run.xy[1]:.3f}) m" + (
+            f", yaw {math.degrees(run.yaw):.1f} deg" if run.yaw is not None else ""
+        )
+
+    def _refine(self, run: PickRun) -> None:
+        q_look = look_pose(run.kin, run.params, run.xy, run.q_above)
+        if q_look is None:
+            run.detail = "skipped: no arm pose puts the camera above the object"
+            return
+        self._move(run, q_look)
+        frame = self._look(run)
+        dets = self._perceive(run, self._detect, frame)
+        expect = world_to_pixel(frame.camera, np.array([run.xy[0], run.xy[1], run.z_obj]))
+        run.target = choose(dets.detections, run.req.object, near=expect)
+        self._where(run, frame, run.target)
+        run.detail = f"({run.xy[0]:.3f}, {run.xy[1]:.3f}) m"
+
+    def _approach(self, run: PickRun) -> None:
+        res = run.res
+        res.position = [float(run.xy[0]), float(run.xy[1]), run.z_obj]
+        res.yaw_deg = None if run.yaw is None else math.degrees(run.yaw)
+        run.q_grasp, run.q_lift = grasp_and_lift(run.params, run.q_above)
+        self._move(run, run.q_above)
+
+    def _descend(self, run: PickRun) -> None:
+        self._move(run, run.q_grasp)
+
+    def _close(self, run: PickRun) -> None:
+        g = self._gripper("close")
+        run.detail = f"opening {g.opening * 1000:.1f} mm, holds {g.held}"
+        if g.held != run.req.object:
             raise BusError(
-                ErrorCode.OUT_OF_LIMITS,
-                f"the {name} at ({xy[0]:.3f}, {xy[1]:.3f}) m is out of reach: {err}",
-            ) from None
-        return q_above
-
-    @staticmethod
-    def _look_pose(
-        kin: Scara, params: dict, xy: np.ndarray, q_above: np.ndarray
-    ) -> np.ndarray | None:
-        """Arm pose with the camera straight above xy at REFINE_Z, tool yaw as for the grasp."""
-        off = np.asarray(params["camera_offset_tool"], dtype=float)
-        _, _, _, yaw = kin.fk(q_above)
-        c, s = math.cos(yaw), math.sin(yaw)
-        tcp = np.asarray(xy) - np.array([c * off[0] - s * off[1], s * off[0] + c * off[1]])
-        try:
-            return kin.ik(
-                float(tcp[0]), float(tcp[1]), REFINE_Z, yaw, yaw_symmetry=2 * math.pi, q_ref=q_above
+                ErrorCode.FAILED,
+                f"the gripper closed on {g.held or 'nothing'}, not the {run.req.object}",
             )
-        except ValueError:
-            return None
+
+    def _lift(self, run: PickRun) -> None:
+        self._move(run, run.q_lift)
+
+    def _verify(self, run: PickRun) -> None:
+        req = run.req
+        rep = self._execute(hold(run.q, req.hold_s, run.dt))
+        run.res.held = rep.held
+        run.detail = f"holds {rep.held} after {req.hold_s:.1f} s"
+        if rep.held != req.object:
+            raise BusError(
+                ErrorCode.FAILED,
+                f"the {req.object} slipped: the gripper holds {rep.held or 'nothing'} after lifting",
+            )
+
+    def _place(self, run: PickRun) -> None:
+        self._move(run, run.q_grasp)
+        self._gripper("open")
+        self._move(run, run.q_above)
 
     def _stop_arm(self) -> None:
         """Cancel any motion before reporting a failure (the lease stops it if this is lost)."""

@@ -16,6 +16,7 @@ import argparse
 import json
 import os
 import time
+from dataclasses import dataclass
 from pathlib import Path
 
 import cv2
@@ -25,13 +26,16 @@ from tqdm import tqdm
 from grasp_bus.crops import binarize, image_angle_deg, square_crop
 from grasp_bus.kinematics import Scara
 from grasp_sim.render import FrameRenderer, mask_box, object_masks
-from grasp_sim.world import DISTRACTORS, OBJECT_CLASSES, World
+from grasp_sim.scene import SceneSpec
+from grasp_sim.world import MAX_DISTRACTORS, OBJECT_CLASSES, World
 
 CATEGORIES = [
     {"id": i + 1, "name": n, "supercategory": "object"} for i, n in enumerate(OBJECT_CLASSES)
 ]
+CATEGORY_IDS = {c["name"]: c["id"] for c in CATEGORIES}
 MIN_VISIBLE_PIXELS = 25  # smaller slivers are not annotated (nor expected to be detected)
 WIDE_ZOOM = 2  # the truncation render sees twice the frame's field of view
+DEFAULT_MAX_DISTRACTORS = 2  # also what datasets whose summary.json does not say it used
 
 
 def truncations(
@@ -105,6 +109,93 @@ def _coco(images: list[dict], anns: list[dict], seed: int, split: str) -> dict:
     }
 
 
+@dataclass(frozen=True)
+class DetectionView:
+    """One detection image before rendering: its scene and the arm pose it is seen from."""
+
+    scene: SceneSpec
+    arm_q: np.ndarray
+
+
+def draw_detection_view(
+    world: World,
+    seed: int,
+    distractor_p: float = 0.3,
+    max_distractors: int = DEFAULT_MAX_DISTRACTORS,
+    distractors: int | None = None,
+) -> DetectionView:
+    """The scene and camera pose of the detection image whose scene seed is ``seed``.
+
+    A pure function of its arguments: which classes are present (each with p 0.85, at least
+    one), how many distractors (with p ``distractor_p``, 1..``max_distractors``) and the camera
+    pose come from ``default_rng(seed)``; the scene itself is scene.draw_scene(seed, ...),
+    with its own generator. ``distractors``, when a dataset record already gives the count,
+    is used instead of the drawn one; every draw is still made, so the rest is the same.
+    """
+    rng = np.random.default_rng(seed)
+    present = [c for c in OBJECT_CLASSES if rng.random() < 0.85] or [
+        str(rng.choice(OBJECT_CLASSES))
+    ]
+    if distractors is None:
+        k = int(rng.integers(1, max_distractors + 1)) if rng.random() < distractor_p else 0
+    else:
+        k = int(distractors)
+        rng.random()  # the draw that decides whether the scene has distractors
+        if k:
+            rng.integers(1, max_distractors + 1)  # the draw of their count
+    scene = world.draw(seed, objects=present, distractors=k)
+    q = camera_pose(world, world.kinematics(), rng, (0.22, 0.40), 0.04)
+    return DetectionView(scene=scene, arm_q=q)
+
+
+def _image_record(
+    world: World, i: int, view: DetectionView, rgb: np.ndarray, seg: np.ndarray
+) -> tuple[dict, list[tuple[str, np.ndarray]]]:
+    """The COCO image record of image ``i`` and every visible object's (name, mask)."""
+    masks = object_masks(world, seg)
+    unknown = [
+        list(mask_box(m))
+        for name, m in masks.items()
+        if name not in CATEGORY_IDS and m.sum() >= MIN_VISIBLE_PIXELS
+    ]
+    record = {
+        "id": i,
+        "file_name": f"images/{i:05d}.png",
+        "width": rgb.shape[1],
+        "height": rgb.shape[0],
+        "scene_seed": view.scene.seed,
+        "gripper": world.gripper,
+        "distractors": len(view.scene.distractors),
+        "unknown_boxes": unknown,
+    }
+    return record, list(masks.items())
+
+
+def _annotations(
+    world: World, renderer: FrameRenderer, i: int, masks, size: int, first_id: int
+) -> list[dict]:
+    """COCO annotations of the class objects with at least MIN_VISIBLE_PIXELS in view."""
+    trunc = truncations(world, renderer, [o for o, _ in masks if o in CATEGORY_IDS], size)
+    anns = []
+    for obj, mask in masks:
+        area = int(mask.sum())
+        if obj not in CATEGORY_IDS or area < MIN_VISIBLE_PIXELS:
+            continue
+        x1, y1, x2, y2 = mask_box(mask)
+        anns.append(
+            {
+                "id": first_id + len(anns),
+                "image_id": i,
+                "category_id": CATEGORY_IDS[obj],
+                "bbox": [x1, y1, x2 - x1, y2 - y1],
+                "area": float(area),
+                "iscrowd": 0,
+                "truncation": trunc[obj],
+            }
+        )
+    return anns
+
+
 def make_detection(
     n: int,
     test: int,
@@ -112,7 +203,7 @@ def make_detection(
     out: Path,
     distractor_p: float = 0.3,
     progress: bool = True,
-    max_distractors: int = 2,
+    max_distractors: int = DEFAULT_MAX_DISTRACTORS,
 ) -> dict:
     """Write ``n`` images with COCO annotations; the last ``test`` form test.json.
 
@@ -122,68 +213,26 @@ def make_detection(
     """
     if not 0 <= test <= n:
         raise ValueError(f"--test must be in 0..{n}, got {test}")
-    if not 1 <= max_distractors <= len(DISTRACTORS):
-        raise ValueError(f"--max-distractors must be in 1..{len(DISTRACTORS)}")
+    if not 1 <= max_distractors <= MAX_DISTRACTORS:
+        raise ValueError(f"--max-distractors must be in 1..{MAX_DISTRACTORS}")
     (out / "images").mkdir(parents=True, exist_ok=True)
     world = World()
     world.reset(0)
-    kin = Scara.from_description(world.description())
     renderer = FrameRenderer(world)
-    cat_id = {c["name"]: c["id"] for c in CATEGORIES}
     splits: dict[str, tuple[list, list]] = {"train": ([], []), "test": ([], [])}
     ann_id = 0
     t0 = time.monotonic()
     for i in tqdm(range(n), desc="detection", unit="img", disable=not progress):
-        s = scene_seed(seed, i)
-        rng = np.random.default_rng(s)
-        present = [c for c in OBJECT_CLASSES if rng.random() < 0.85] or [
-            str(rng.choice(OBJECT_CLASSES))
-        ]
-        distractors = (
-            int(rng.integers(1, max_distractors + 1)) if rng.random() < distractor_p else 0
-        )
-        world.reset(s, objects=present, distractors=distractors)
-        rgb, seg = render_view(world, renderer, camera_pose(world, kin, rng, (0.22, 0.40), 0.04))
-        name = f"images/{i:05d}.png"
-        cv2.imwrite(str(out / name), cv2.cvtColor(rgb, cv2.COLOR_RGB2BGR))
-        split = "test" if i >= n - test else "train"
-        imgs, anns = splits[split]
-        masks = object_masks(world, seg)
-        unknown = [
-            list(mask_box(m))
-            for name, m in masks.items()
-            if name not in cat_id and m.sum() >= MIN_VISIBLE_PIXELS
-        ]
-        trunc = truncations(world, renderer, [o for o in masks if o in cat_id], rgb.shape[0])
-        imgs.append(
-            {
-                "id": i,
-                "file_name": name,
-                "width": rgb.shape[1],
-                "height": rgb.shape[0],
-                "scene_seed": s,
-                "gripper": world.gripper,
-                "distractors": distractors,
-                "unknown_boxes": unknown,
-            }
-        )
-        for obj, mask in masks.items():
-            area = int(mask.sum())
-            if obj not in cat_id or area < MIN_VISIBLE_PIXELS:
-                continue
-            x1, y1, x2, y2 = mask_box(mask)
-            ann_id += 1
-            anns.append(
-                {
-                    "id": ann_id,
-                    "image_id": i,
-                    "category_id": cat_id[obj],
-                    "bbox": [x1, y1, x2 - x1, y2 - y1],
-                    "area": float(area),
-                    "iscrowd": 0,
-                    "truncation": trunc[obj],
-                }
-            )
+        view = draw_detection_view(world, scene_seed(seed, i), distractor_p, max_distractors)
+        world.apply(view.scene)
+        rgb, seg = render_view(world, renderer, view.arm_q)
+        record, masks = _image_record(world, i, view, rgb, seg)
+        cv2.imwrite(str(out / record["file_name"]), cv2.cvtColor(rgb, cv2.COLOR_RGB2BGR))
+        imgs, anns = splits["test" if i >= n - test else "train"]
+        imgs.append(record)
+        new = _annotations(world, renderer, i, masks, rgb.shape[0], ann_id + 1)
+        ann_id += len(new)
+        anns += new
     renderer.close()
     for split, (imgs, anns) in splits.items():
         with open(out / f"{split}.json", "w") as f:
@@ -195,6 +244,8 @@ def make_detection(
         "test": test,
         "annotations": ann_id,
         "seed": seed,
+        "distractor_p": distractor_p,
+        "max_distractors": max_distractors,
         "seconds": round(time.monotonic() - t0, 1),
         "out": str(out),
     }
@@ -288,8 +339,9 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument(
         "--max-distractors",
         type=int,
-        default=2,
-        help="detection: at most this many distractors in a scene that has them (1..5)",
+        default=DEFAULT_MAX_DISTRACTORS,
+        help=f"detection: at most this many distractors in a scene that has them "
+        f"(1..{MAX_DISTRACTORS})",
     )
     p.add_argument("--no-progress", action="store_true")
     args = p.parse_args(argv)

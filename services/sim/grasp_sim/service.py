@@ -1,7 +1,7 @@
 """grasp-sim on the bus: streams frames and state, answers the robot and scene queries.
 
-Queries: robot, reset, capture, execute, gripper, truth, trace, stop (and health, as every
-service). ``trace`` returns the arm's joints at every control step of the last 60 s of
+Queries: robot, reset, capture, state, execute, gripper, truth, trace, stop (and health, as
+every service). ``trace`` returns the arm's joints at every control step of the last 60 s of
 motion, with wall-clock stamps: how fault tests read what the arm did after a failure.
 
 Motions are leased (grasp_bus.motion): execute and gripper name their owners and carry a
@@ -47,6 +47,7 @@ from grasp_bus.messages import (
     RobotDescription,
     RobotState,
     SceneReply,
+    StateRequest,
     StopReply,
     StopRequest,
     TraceReply,
@@ -143,6 +144,7 @@ class SimService:
                 "gripper": Handler(GripperRequest, self.on_gripper),
                 "truth": Handler(TruthRequest, self.on_truth),
                 "trace": Handler(TraceRequest, self.on_trace),
+                "state": Handler(StateRequest, lambda _req: self.state()),
                 "stop": Handler(StopRequest, self.on_stop),
             },
             instance=self.instance,
@@ -224,6 +226,7 @@ class SimService:
                 busy=self.motion.locked(),
                 instance=self.instance,
                 fault=self._fault,
+                scene_seed=self._scene_seed,
             )
 
     def _render_loop(self) -> None:

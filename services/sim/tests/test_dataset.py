@@ -3,6 +3,7 @@ import os
 
 import cv2
 import numpy as np
+import pytest
 
 os.environ.setdefault("MUJOCO_GL", "egl")
 
@@ -92,3 +93,46 @@ def test_crop_helpers():
 def test_scene_seeds_are_stable_and_distinct():
     assert scene_seed(0, 0) == scene_seed(0, 0)
     assert len({scene_seed(0, i) for i in range(100)}) == 100
+
+
+def test_detection_views_rebuild_the_dataset(tmp_path):
+    """draw_detection_view gives each image's scene and camera back (what datasets replay)."""
+    from grasp_sim.dataset import draw_detection_view, render_view
+    from grasp_sim.render import FrameRenderer
+    from grasp_sim.world import World
+
+    summary = make_detection(
+        6, 0, seed=11, out=tmp_path, progress=False, distractor_p=0.7, max_distractors=5
+    )
+    assert (summary["distractor_p"], summary["max_distractors"]) == (0.7, 5)
+    images = json.loads((tmp_path / "train.json").read_text())["images"]
+    assert max(im["distractors"] for im in images) > 2
+    world = World()
+    renderer = FrameRenderer(world)
+    try:
+        for im in images:
+            view = draw_detection_view(world, im["scene_seed"], 0.7, 5)
+            assert view.scene.seed == im["scene_seed"] and view.scene.gripper == im["gripper"]
+            assert len(view.scene.distractors) == im["distractors"]
+            known = draw_detection_view(world, im["scene_seed"], 0.0, 5, im["distractors"])
+            assert known.scene == view.scene and np.array_equal(known.arm_q, view.arm_q)
+            world.apply(view.scene)
+            rgb, _ = render_view(world, renderer, view.arm_q)
+            stored = cv2.cvtColor(cv2.imread(str(tmp_path / im["file_name"])), cv2.COLOR_BGR2RGB)
+            assert np.array_equal(stored, rgb)
+    finally:
+        renderer.close()
+
+
+def test_detector_distractor_boxes_match_the_dataset(tmp_path):
+    """grasp_detector.data re-renders the scenes and finds the boxes the dataset recorded."""
+    data = pytest.importorskip("grasp_detector.data")
+    make_detection(5, 1, seed=4, out=tmp_path, progress=False, distractor_p=1.0, max_distractors=4)
+    res = data.distractor_boxes(tmp_path, progress=False)
+    assert res["max_mean_abs_diff"] == 0.0
+    records = [
+        im
+        for split in ("train", "test")
+        for im in json.loads((tmp_path / f"{split}.json").read_text())["images"]
+    ]
+    assert {str(im["id"]): im["unknown_boxes"] for im in records} == res["boxes"]

@@ -18,7 +18,7 @@ from grasp_sim.world import (
     OBJECT_CLASSES,
     OBJECT_SPECS,
     World,
-    _min_distance,
+    min_distance,
 )
 
 FIXTURE = Path(__file__).resolve().parents[2] / "bus" / "tests" / "data" / "scara_description.json"
@@ -110,7 +110,7 @@ def test_objects_in_workspace_without_overlap(world: World) -> None:
         for i, a in enumerate(states):
             for b in states[i + 1 :]:
                 dist = np.linalg.norm(a.pos[:2] - b.pos[:2])
-                need = _min_distance(OBJECT_SPECS[a.name].radius, OBJECT_SPECS[b.name].radius)
+                need = min_distance(OBJECT_SPECS[a.name].radius, OBJECT_SPECS[b.name].radius)
                 assert dist >= need - 1e-3, (seed, a.name, b.name)
 
 

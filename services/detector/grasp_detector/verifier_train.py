@@ -1,0 +1,274 @@
+r"""Train the crop verifier (grasp_detector.verifier) on grasp_sim detection datasets.
+
+    python -m grasp_detector.verifier_train train --data data/detection_s5 --minutes 2.5 \
+        --val data/val_s4
+
+``python -m grasp_detector.train ... --verifier-minutes M`` runs this after the detector.
+Training crops come from the sim's detection datasets: the known objects (jittered boxes,
+those the frame cuts more than ``TRUNCATION_TRAIN`` left out, since their class need not be
+visible), the unknown objects' boxes (``unknown_boxes``), badly placed boxes on objects and
+random boxes elsewhere (background). The learning rate follows the detector's schedule
+(engine.Schedule on wall-clock time: ``WARMUP_STEPS`` of warm-up, cosine down to
+``FINAL_LR_FRACTION``), and a NaN or infinite loss stops the run before it reaches the
+weights (engine.check_finite), as in the detector's training.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import logging
+import math
+import time
+from pathlib import Path
+
+import numpy as np
+import torch
+from torch.nn import functional as F
+from tqdm import tqdm
+
+from grasp_detector.boxes import iou, jitter
+from grasp_detector.checkpoint import save_verifier
+from grasp_detector.engine import (
+    DetectionSet,
+    NonFiniteLoss,
+    Schedule,
+    check_finite,
+    concat_sets,
+    load_split,
+)
+from grasp_detector.verifier import (
+    CONTEXT,
+    CROP,
+    DEFAULT_VERIFIER,
+    LABELS,
+    UNKNOWN,
+    WIDTHS,
+    VerifierNet,
+    crop_boxes,
+    to_batch,
+)
+
+log = logging.getLogger("grasp-detector.verifier")
+
+TRUNCATION_TRAIN = 0.6  # known objects cut more than this by the frame are not trained on
+# (a little beyond the evaluation's 0.5, so objects near that line are still recognised)
+WARMUP_STEPS = 100
+FINAL_LR_FRACTION = 0.02  # of the peak learning rate, at the end of the budget
+
+
+def sample_image(
+    rgb: np.ndarray,
+    boxes: np.ndarray,
+    labels: np.ndarray,
+    truncation: np.ndarray,
+    unknown: np.ndarray,
+    rng: np.random.Generator,
+    n_background: int = 1,
+) -> tuple[np.ndarray, np.ndarray]:
+    """Training crops and labels of one image (boxes jittered like a detector's)."""
+    size = rgb.shape[0]
+    objects = np.concatenate([boxes, unknown]).reshape(-1, 4)
+    out_boxes, out_labels = [], []
+    for b, lab, t in zip(boxes, labels, truncation, strict=True):
+        if t > TRUNCATION_TRAIN:
+            continue
+        out_boxes.append(jitter(b, rng, 0.05, 0.08))
+        out_labels.append(int(lab))
+    for b in unknown:
+        out_boxes.append(jitter(b, rng, 0.05, 0.08))
+        out_labels.append(UNKNOWN)
+    for b in objects[rng.permutation(len(objects))[:1]]:  # a badly placed box on an object
+        j = jitter(b, rng, 0.45, 0.35)
+        if iou(j[None], objects).max() < 0.3:
+            out_boxes.append(j)
+            out_labels.append(0)
+    tries = 0
+    while sum(1 for x in out_labels if x == 0) < n_background and tries < 20:
+        tries += 1
+        s = rng.uniform(12, 80)
+        c = rng.uniform(0, size, 2)
+        b = np.array([c[0] - s / 2, c[1] - s / 2, c[0] + s / 2, c[1] + s / 2], np.float32)
+        ar = math.exp(rng.normal(0, 0.3))
+        b[[0, 2]] = c[0] + (b[[0, 2]] - c[0]) * ar
+        if len(objects) and iou(b[None], objects).max() >= 0.3:
+            continue
+        out_boxes.append(b)
+        out_labels.append(0)
+    crops = crop_boxes(rgb, np.array(out_boxes, np.float32).reshape(-1, 4))
+    return crops, np.array(out_labels, np.int64)
+
+
+def augment(crops: np.ndarray, rng: np.random.Generator) -> np.ndarray:
+    """Dihedral turn/flip per crop (a top-down view has no up) and colour jitter."""
+    out = np.empty_like(crops)
+    for i, c in enumerate(crops):
+        c = np.rot90(c, int(rng.integers(4)))
+        if rng.random() < 0.5:
+            c = c[:, ::-1]
+        c = c[..., rng.permutation(3)] if rng.random() < 0.5 else c
+        f = c.astype(np.float32) * rng.uniform(0.75, 1.25) + rng.uniform(-20, 20)
+        out[i] = np.clip(f, 0, 255).astype(np.uint8)
+    return out
+
+
+def build_epoch(data: DetectionSet, rng: np.random.Generator) -> tuple[np.ndarray, np.ndarray]:
+    """Every image's training crops, freshly jittered, as one array."""
+    crops, labels = [], []
+    for i in range(len(data)):
+        unknown = data.hard[i] if data.hard else np.zeros((0, 4), np.float32)
+        trunc = data.truncation[i] if data.truncation else np.zeros(len(data.boxes[i]))
+        c, lab = sample_image(data.images[i], data.boxes[i], data.labels[i], trunc, unknown, rng)
+        crops.append(c)
+        labels.append(lab)
+    return np.concatenate(crops), np.concatenate(labels)
+
+
+@torch.inference_mode()
+def accuracy(net: VerifierNet, crops: np.ndarray, labels: np.ndarray) -> dict[str, float]:
+    """Crop accuracy and reject/accept errors on a fixed crop set."""
+    net.eval()
+    pred = np.concatenate(
+        [net(to_batch(crops[i : i + 512])).argmax(1).numpy() for i in range(0, len(crops), 512)]
+    )
+    reject_true = (labels == 0) | (labels == UNKNOWN)
+    reject_pred = (pred == 0) | (pred == UNKNOWN)
+    return {
+        "crops": len(labels),
+        "accuracy": round(float((pred == labels).mean()), 4),
+        "object_accuracy": round(float((pred == labels)[~reject_true].mean()), 4),
+        "accepted_rejects": int((reject_true & ~reject_pred).sum()),
+        "rejected_objects": int((~reject_true & reject_pred).sum()),
+    }
+
+
+def load_training_data(args: argparse.Namespace) -> DetectionSet:
+    """The --data train splits as one set; they must carry unknown_boxes and truncation."""
+    sets = [load_split(d, "train") for d in args.data]
+    for d, s in zip(args.data, sets, strict=True):
+        if s.hard is None or s.truncation is None:
+            raise SystemExit(
+                f"{d}: no unknown_boxes/truncation in its annotations; regenerate it with "
+                "python -m grasp_sim.dataset detection (this version writes both)"
+            )
+    data = concat_sets(sets)
+    if len(data) == 0:
+        raise SystemExit("no training images in " + ", ".join(map(str, args.data)))
+    return data
+
+
+def fit(
+    net: VerifierNet, data: DetectionSet, args: argparse.Namespace, rng: np.random.Generator
+) -> tuple[int, int, list[dict]]:
+    """Train ``net`` for ``args.minutes`` of wall time: (epochs, steps, per-epoch history).
+
+    Raises NonFiniteLoss (before the bad step is applied) if the loss is NaN or infinite.
+    """
+    opt = torch.optim.AdamW(net.parameters(), lr=args.lr, weight_decay=1e-4)
+    schedule = Schedule(
+        opt, args.lr, WARMUP_STEPS, minutes=args.minutes, final_fraction=FINAL_LR_FRACTION
+    )
+    budget = 60 * args.minutes
+    epoch, history = 0, []
+    bar = tqdm(total=round(budget), unit="s", disable=args.no_progress, desc="verifier")
+    while not schedule.done():
+        epoch += 1
+        if epoch % 2 == 1:  # fresh box jitter every other epoch (the crops take seconds)
+            crops, labels = build_epoch(data, rng)
+        order = rng.permutation(len(labels))
+        batch = min(args.batch, len(order))  # a tiny dataset still trains (smoke tests)
+        net.train()
+        total, n = 0.0, 0
+        for s in range(0, len(order) - batch + 1, batch):
+            idx = order[s : s + batch]
+            x = to_batch(augment(crops[idx], rng))
+            y = torch.from_numpy(labels[idx])
+            lr = schedule.step()
+            loss = F.cross_entropy(net(x), y)
+            value = check_finite(
+                loss, f"verifier epoch {epoch}, step {schedule.steps} (lr {lr:.3g})"
+            )
+            opt.zero_grad(set_to_none=True)
+            loss.backward()
+            opt.step()
+            total += value
+            n += 1
+            bar.n = min(round(time.monotonic() - schedule.t0), round(budget))
+            bar.set_postfix(epoch=epoch, loss=f"{total / n:.3f}")
+            if schedule.done():
+                break
+        history.append({"epoch": epoch, "loss": round(total / max(n, 1), 4), "crops": n * batch})
+    bar.close()
+    return epoch, schedule.steps, history
+
+
+def train(args: argparse.Namespace) -> dict:
+    """Train for ``args.minutes`` of wall time, validate, save to ``args.out``; a summary."""
+    torch.manual_seed(args.seed)
+    torch.set_num_threads(args.threads)
+    rng = np.random.default_rng(args.seed)
+    data = load_training_data(args)
+    val = load_split(args.val, "test")
+    vc, vl = build_epoch(val, np.random.default_rng(12345))
+    net = VerifierNet(WIDTHS)
+    t0 = time.monotonic()
+    epochs, steps, history = fit(net, data, args, rng)
+    minutes = (time.monotonic() - t0) / 60
+    metrics = accuracy(net, vc, vl)
+    meta = {
+        "widths": list(WIDTHS),
+        "crop": CROP,
+        "context": CONTEXT,
+        "labels": list(LABELS),
+        "args": json.loads(json.dumps(vars(args), default=str)),
+        "data": [str(d) for d in args.data],
+        "train_images": len(data),
+        "epochs": epochs,
+        "steps": steps,
+        "train_minutes": round(minutes, 2),
+        "validation": metrics | {"data": str(args.val)},
+        "history": history,
+        "created": time.strftime("%Y-%m-%dT%H:%M:%S"),
+    }
+    model_id = save_verifier(net, args.out, meta)
+    log.info("saved %s (%s) to %s", model_id, metrics, args.out)
+    return {
+        "model_id": model_id,
+        "path": str(args.out),
+        **{k: meta[k] for k in ("train_images", "epochs", "steps", "train_minutes", "validation")},
+    }
+
+
+def get_args_parser() -> argparse.ArgumentParser:
+    """Verifier training flags."""
+    p = argparse.ArgumentParser(
+        prog="python -m grasp_detector.verifier_train", description=__doc__.split("\n\n")[0]
+    )
+    p.add_argument("what", choices=["train"])
+    p.add_argument("--data", type=Path, action="append", required=True, help="train split here")
+    p.add_argument("--val", type=Path, required=True, help="a dataset whose test split validates")
+    p.add_argument("--minutes", type=float, default=2.5, help="wall-clock training budget")
+    p.add_argument("--batch", type=int, default=128)
+    p.add_argument("--lr", type=float, default=4e-3)
+    p.add_argument("--threads", type=int, default=2)
+    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--out", type=Path, default=DEFAULT_VERIFIER)
+    p.add_argument("--no-progress", action="store_true")
+    return p
+
+
+def main(argv: list[str] | None = None) -> int:
+    """CLI: train a verifier and print a JSON summary; exit 1 on a non-finite loss."""
+    args = get_args_parser().parse_args(argv)
+    logging.basicConfig(level="INFO")
+    try:
+        res = train(args)
+    except NonFiniteLoss as err:
+        log.error("%s: stopping; nothing was saved", err)
+        return 1
+    print(json.dumps(res))
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())

@@ -1,0 +1,93 @@
+"""The pick's decisions, free of the bus: which detection, where it is, which arm poses.
+
+Each is a pure function of the robot description, the detections and the camera, so they are
+unit-tested without a router (tests/test_decisions.py); grasp_planner.pick only calls them.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+
+from grasp_bus.errors import BusError, ErrorCode
+from grasp_bus.grasping import APPROACH_Z, LIFT, grasp_height, grasp_yaw, lift_for_height
+from grasp_bus.kinematics import Scara
+from grasp_bus.messages import CameraModel, Detection
+from grasp_planner.camera import image_angle_to_yaw, pixel_to_plane
+
+REFINE_Z = 0.26  # TCP height of the second look, camera straight above the object
+MIN_SCORE = 0.5
+
+
+def choose(
+    dets: list[Detection],
+    name: str,
+    near: tuple[float, float] | None = None,
+    min_score: float = MIN_SCORE,
+) -> Detection:
+    """The detection to pick: the best-scoring ``name``, or the one nearest ``near`` (pixels).
+
+    NOT_FOUND, naming what the detector did see, when there is none at ``min_score``.
+    """
+    cands = [d for d in dets if d.label == name and d.score >= min_score]
+    if not cands:
+        seen = ", ".join(f"{d.label} {d.score:.2f}" for d in dets) or "nothing"
+        raise BusError(ErrorCode.NOT_FOUND, f"no {name} in view (the detector saw: {seen})")
+    if near is None:
+        return max(cands, key=lambda d: d.score)
+
+    def dist(d: Detection) -> float:
+        return math.hypot((d.box[0] + d.box[2]) / 2 - near[0], (d.box[1] + d.box[3]) / 2 - near[1])
+
+    return min(cands, key=dist)
+
+
+def box_on_table(camera: CameraModel, det: Detection, z_obj: float) -> np.ndarray:
+    """The (x, y) on the plane at the object's centre height under the box centre."""
+    u, v = (det.box[0] + det.box[2]) / 2, (det.box[1] + det.box[3]) / 2
+    return pixel_to_plane(camera, u, v, z_obj)[:2]
+
+
+def world_yaw(camera: CameraModel, image_angle_deg: float) -> float:
+    """The object's yaw in the world from its angle in the image."""
+    return image_angle_to_yaw(camera, image_angle_deg)
+
+
+def above_pose(
+    kin: Scara, params: dict, name: str, xy: np.ndarray, yaw: float | None, q_ref: np.ndarray
+) -> np.ndarray:
+    """Arm pose above the object, checked to reach the grasp height too; OUT_OF_LIMITS if not."""
+    tool_yaw, sym = grasp_yaw(params, name, yaw or 0.0)
+    x, y = float(xy[0]), float(xy[1])
+    try:
+        q_above = kin.ik(x, y, APPROACH_Z, tool_yaw, yaw_symmetry=sym, q_ref=q_ref)
+        kin.ik(x, y, grasp_height(params), tool_yaw, yaw_symmetry=sym, q_ref=q_above)
+    except ValueError as err:
+        raise BusError(
+            ErrorCode.OUT_OF_LIMITS, f"the {name} at ({x:.3f}, {y:.3f}) m is out of reach: {err}"
+        ) from None
+    return q_above
+
+
+def look_pose(kin: Scara, params: dict, xy: np.ndarray, q_above: np.ndarray) -> np.ndarray | None:
+    """Arm pose with the camera straight above xy at REFINE_Z, tool yaw as for the grasp."""
+    off = np.asarray(params["camera_offset_tool"], dtype=float)
+    _, _, _, yaw = kin.fk(q_above)
+    c, s = math.cos(yaw), math.sin(yaw)
+    tcp = np.asarray(xy) - np.array([c * off[0] - s * off[1], s * off[0] + c * off[1]])
+    try:
+        return kin.ik(
+            float(tcp[0]), float(tcp[1]), REFINE_Z, yaw, yaw_symmetry=2 * math.pi, q_ref=q_above
+        )
+    except ValueError:
+        return None
+
+
+def grasp_and_lift(params: dict, q_above: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """The grasp pose (fingertips just above the table) and the lifted pose, below q_above."""
+    q_grasp = np.asarray(q_above, dtype=float).copy()
+    q_grasp[2] = lift_for_height(params, grasp_height(params))
+    q_lift = q_grasp.copy()
+    q_lift[2] = lift_for_height(params, grasp_height(params) + LIFT)
+    return q_grasp, q_lift
