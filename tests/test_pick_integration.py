@@ -85,7 +85,7 @@ class Stack:
         desc = call_retry(self.session, keys.SIM_ROBOT, None, RobotDescription)
         truth = call_retry(self.session, keys.SIM_TRUTH, None, TruthReply)
         z = next(o.position[2] for o in truth.objects if o.name == obj)
-        return z - desc.params["objects"][obj]["rest_z"]
+        return z - desc.object(obj).rest_z
 
 
 @pytest.fixture(scope="module")
@@ -123,9 +123,7 @@ def test_pick_with_tool_change_and_place_back(stack):
 
 def test_object_out_of_reach_is_refused_without_motion(stack):
     stack.reset(3400, gripper="two", poses={"cylinder": [0.555, 0.13, 0.0]})  # r = 0.570 m, in view
-    q_obs = call_retry(stack.session, keys.SIM_ROBOT, None, RobotDescription).params[
-        "observation_pose"
-    ]
+    q_obs = call_retry(stack.session, keys.SIM_ROBOT, None, RobotDescription).observation_pose
     res = stack.pick("cylinder")
     assert not res.success and res.error.code == "out_of_limits", _explain(res)
     assert "out of reach" in res.error.message and "annulus" in res.error.message

@@ -200,8 +200,8 @@ class PropStack:
         ckpt = (weights / "angle_rgb.pt").read_bytes()
         (bad / "truncated.pt").write_bytes(ckpt[: len(ckpt) // 2])
         (bad / "adir.pt").mkdir()
-        named = set(m.OBJECT_NAMES) | set(desc.params.get("objects", {}))
-        named |= set(desc.params.get("distractors", []) or [])
+        named = set(m.OBJECT_NAMES) | {o.name for o in desc.objects}
+        named |= set(desc.distractors)
         ctx = {
             "q0": [float(v) for v in frame.arm_q],
             "joints": [j.name for j in desc.joints],
@@ -209,7 +209,7 @@ class PropStack:
             "upper": [j.upper for j in desc.joints],
             "vmax": [j.max_velocity for j in desc.joints],
             "control_dt": desc.control_dt,
-            "grippers": list(desc.grippers),
+            "grippers": [g.name for g in desc.grippers],
             "named_objects": named,
             "owner": self.owner,
             "missing_dir": str(self.tmp / "missing"),
@@ -249,7 +249,7 @@ class PropStack:
                 time.sleep(0.05)
         finally:
             sub.undeclare()
-        assert box, "no RobotState on grasp/sim/v1/state within 10 s"
+        assert box, "no RobotState on grasp/sim/v2/state within 10 s"
         return box[-1]
 
     def arm_q(self) -> list[float]:
@@ -573,12 +573,12 @@ MALFORMED_OWNER = st.one_of(
     st.text(max_size=40).filter(lambda k: not well_formed_owner(k)),
     st.sampled_from(
         [
-            "grasp/sim/v1/alive/*",
-            "grasp/sim/v1/alive",
-            "grasp/sim/v1/alive/a/b",
-            "grasp/sim/v1/dead/x",
-            "grasps/sim/v1/alive/x",
-            "grasp/sim/v1/alive/**",
+            "grasp/sim/v2/alive/*",
+            "grasp/sim/v2/alive",
+            "grasp/sim/v2/alive/a/b",
+            "grasp/sim/v2/dead/x",
+            "grasps/sim/v2/alive/x",
+            "grasp/sim/v2/alive/**",
         ]
     ),
 )

@@ -138,7 +138,7 @@ def _raw_execute(points, dt=0.01):
     "key,payload,code,text",
     [
         (keys.SIM_EXECUTE, b"\xa5hello", ErrorCode.BAD_REQUEST, "not a valid ExecuteRequest"),
-        (keys.key("sim", "execute", "v0"), None, ErrorCode.VERSION_MISMATCH, "speaks v1"),
+        (keys.key("sim", "execute", "v0"), None, ErrorCode.VERSION_MISMATCH, "speaks v2"),
         (
             keys.SIM_RESET,
             msgspec.msgpack.encode({"seed": 1, "objects": ["banana"]}),

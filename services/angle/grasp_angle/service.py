@@ -112,7 +112,7 @@ class AngleEstimator:
 
 
 class AngleService:
-    """Serve an AngleEstimator under grasp/angle/v1/ (estimate, reload)."""
+    """Serve an AngleEstimator under grasp/angle/v2/ (estimate, reload)."""
 
     def __init__(
         self,

@@ -10,6 +10,8 @@ from __future__ import annotations
 
 import math
 
+from grasp_bus.messages import RobotDescription
+
 APPROACH_Z = 0.16  # TCP height above the table before the vertical descent (fingers clear all)
 GRASP_CLEARANCE = 0.003  # fingertips this far above the table top at the grasp
 LIFT = 0.10  # vertical lift after closing
@@ -17,17 +19,17 @@ HOLD_S = 2.0  # hold time before judging a grasp
 SUCCESS_RISE = 0.08  # the object centre must end this far above its rest height
 
 
-def grasp_height(desc: dict) -> float:
-    """TCP height at the grasp: fingertips just above the table."""
-    return float(desc["table_top_z"] + desc["tcp_to_fingertip"] + GRASP_CLEARANCE)
+def grasp_height(desc: RobotDescription) -> float:
+    """TCP height at the grasp (mounted gripper): fingertips just above the table."""
+    return float(desc.table_top_z + desc.mounted.tcp_to_fingertip + GRASP_CLEARANCE)
 
 
-def lift_for_height(desc: dict, z: float) -> float:
+def lift_for_height(desc: RobotDescription, z: float) -> float:
     """Lift joint value that puts the TCP at height z."""
-    return float((z - desc["tcp_z0"]) / desc["lift_sign"])
+    return float((z - desc.geometry.tcp_z0) / desc.geometry.lift_sign)
 
 
-def grasp_yaw(desc: dict, obj: str, obj_yaw: float) -> tuple[float, float]:
+def grasp_yaw(desc: RobotDescription, obj: str, obj_yaw: float) -> tuple[float, float]:
     """Tool yaw for grasping ``obj`` lying at ``obj_yaw`` and the yaw symmetry IK may use.
 
     A symmetry of 0 means any yaw works. 'two' pinches the parallelepiped across its short
@@ -37,7 +39,8 @@ def grasp_yaw(desc: dict, obj: str, obj_yaw: float) -> tuple[float, float]:
     """
     if obj != "parallelepiped":
         return 0.0, 0.0
-    if desc["fingers"] == 2:
+    gripper = desc.mounted
+    if gripper.fingers == 2:
         return obj_yaw + math.pi / 2, math.pi
-    a0 = math.radians(desc["finger_angles_deg"][0])
+    a0 = math.radians(gripper.finger_angles_deg[0])
     return obj_yaw + math.pi / 2 - a0, math.pi / 3

@@ -7,7 +7,7 @@ not speak with an error reply that names both versions.
 from __future__ import annotations
 
 PREFIX = "grasp"
-VERSION = "v1"
+VERSION = "v2"
 
 # Every zgrasp service, declared once, in start order: name -> the module its process runs
 # (``python -m``). grasp-stack, ``grasp status``, the tests and the benches derive from it.

@@ -1,6 +1,7 @@
-"""SCARA (RRP + wrist roll) kinematics and min-jerk timing, driven only by a description dict.
+"""SCARA (RRP + wrist roll) kinematics and min-jerk timing, driven only by the description.
 
-The description is what ``grasp_sim.world.World.description()`` returns (or its JSON dump), so
+The description is the sim's typed ``grasp_bus.messages.RobotDescription`` (what
+``grasp_sim.world.World.description()`` returns and grasp/sim/<version>/robot carries), so
 the planner and the simulator share one source of truth instead of hard-coded geometry.
 Joint order everywhere: shoulder, elbow, lift, wrist.
 
@@ -19,6 +20,8 @@ from collections.abc import Sequence
 from dataclasses import dataclass
 
 import numpy as np
+
+from grasp_bus.messages import RobotDescription
 
 _TOL = 1e-9
 
@@ -70,27 +73,28 @@ class Scara:
         self.max_jerk = np.array([j.max_jerk for j in self.joints])
 
     @classmethod
-    def from_description(cls, desc: dict) -> Scara:
-        """Build from World.description() so nothing about the arm is hard-coded."""
+    def from_description(cls, desc: RobotDescription) -> Scara:
+        """Build from the sim's RobotDescription so nothing about the arm is hard-coded."""
         joints = [
             JointLimits(
-                name=str(j["name"]),
-                kind=str(j["type"]),
-                lower=float(j["lower"]),
-                upper=float(j["upper"]),
-                max_velocity=float(j["max_velocity"]),
-                max_acceleration=float(j["max_acceleration"]),
-                max_jerk=float(j["max_jerk"]),
+                name=j.name,
+                kind=j.kind,
+                lower=j.lower,
+                upper=j.upper,
+                max_velocity=j.max_velocity,
+                max_acceleration=j.max_acceleration,
+                max_jerk=j.max_jerk,
             )
-            for j in desc["joints"]
+            for j in desc.joints
         ]
+        g = desc.geometry
         return cls(
-            l1=desc["l1"],
-            l2=desc["l2"],
-            base_xy=desc["base_xy"],
-            tcp_z0=desc["tcp_z0"],
-            lift_sign=desc["lift_sign"],
-            yaw_offset=desc["yaw_offset"],
+            l1=g.l1,
+            l2=g.l2,
+            base_xy=g.base_xy,
+            tcp_z0=g.tcp_z0,
+            lift_sign=g.lift_sign,
+            yaw_offset=g.yaw_offset,
             joints=joints,
         )
 

@@ -17,6 +17,13 @@ from grasp_bus.errors import BusError, ErrorCode
 
 T = TypeVar("T", bound=msgspec.Struct)
 
+# The names of the objects a pick can ask for and of the grippers the sim can mount, defined
+# once: the sim's catalogue, the CLI's choices, the detector's classes, the dataset's categories
+# and every validate() derive from these.
+OBJECT_NAMES = ("cylinder", "parallelepiped", "toroid")
+GRIPPER_NAMES = ("two", "three")
+ARM_JOINT_NAMES = ("shoulder", "elbow", "lift", "wrist")  # joint order everywhere
+
 ENCODINGS = ("rgb8", "mono8", "jpeg")
 MAX_DISTRACTORS = 5  # unknown objects a scene may hold (the sim's catalogue has this many)
 MAX_IMAGE_SIDE = 4096
@@ -223,15 +230,140 @@ class JointInfo(Message, kw_only=True, forbid_unknown_fields=True):
     max_jerk: float
 
 
+class ScaraGeometry(Message, kw_only=True, forbid_unknown_fields=True):
+    """The arm's kinematics, measured at q = 0 (grasp_bus.kinematics states the conventions).
+
+    x = bx + l1 cos(q1) + l2 cos(q1 + q2), tcp_z = tcp_z0 + lift_sign * lift,
+    tool_yaw = shoulder + elbow + wrist + yaw_offset; elbow "right": elbow >= 0.
+    """
+
+    l1: float  # shoulder to elbow axis, m
+    l2: float  # elbow axis to TCP, m
+    base_xy: list[float]  # shoulder axis in the world plane
+    shoulder_z: float
+    tcp_z0: float  # TCP height at lift = 0
+    lift_sign: float  # +1 or -1: which way a positive lift moves the TCP
+    yaw_offset: float
+
+    def validate(self) -> None:
+        if len(self.base_xy) != 2:
+            raise _bad("base_xy needs 2 values")
+        if self.l1 <= 0 or self.l2 <= 0 or self.lift_sign not in (-1.0, 1.0):
+            raise _bad("link lengths must be positive and lift_sign +1 or -1")
+
+
+class GripperInfo(Message, kw_only=True, forbid_unknown_fields=True):
+    """One gripper model, as measured from the sim's compiled model.
+
+    'two' closes along tool x and its opening is the gap between pads; 'three' closes
+    radially, 120 deg apart, and its opening is 2 x the mean pad radius.
+    """
+
+    name: str
+    fingers: int
+    finger_joints: list[str]
+    finger_angles_deg: list[float]  # each finger's opening direction in the tool frame
+    finger_length: float
+    pad_height: float
+    tcp_to_fingertip: float
+    min_opening: float
+    max_opening: float
+    max_squeeze_force: float
+
+    def validate(self) -> None:
+        if self.name not in GRIPPER_NAMES:
+            raise _bad(f"unknown gripper {self.name!r} (known: {', '.join(GRIPPER_NAMES)})")
+        if not (len(self.finger_joints) == len(self.finger_angles_deg) == self.fingers):
+            raise _bad(
+                f"gripper {self.name!r}: finger joints and angles must number {self.fingers}"
+            )
+
+
+class CameraMount(Message, kw_only=True, forbid_unknown_fields=True):
+    """The wrist camera: fixed to the tool, x = tool x, y = tool y, looking along -z (down)."""
+
+    name: str
+    offset_tool: list[float]  # camera position in the tool frame, m
+    fovy_deg: float
+    width: int  # the sim's native image size
+    height: int
+
+    def validate(self) -> None:
+        if len(self.offset_tool) != 3:
+            raise _bad("camera offset_tool needs 3 values")
+
+
+class ObjectInfo(Message, kw_only=True, forbid_unknown_fields=True):
+    """One graspable object of the sim's catalogue.
+
+    ``size``: cylinder radius, height; parallelepiped full edges lx, ly, lz (lx along body x);
+    toroid major, minor radius (lies flat).
+    """
+
+    name: str
+    size: list[float]
+    rest_z: float  # body origin height when resting on the table
+    mass: float
+    bounding_radius: float  # bounding circle in the table plane
+
+    def validate(self) -> None:
+        if self.name not in OBJECT_NAMES:
+            raise _bad(f"unknown object {self.name!r} (known: {', '.join(OBJECT_NAMES)})")
+
+
 class RobotDescription(Message, kw_only=True, forbid_unknown_fields=True):
     """The robot as the sim built it, so no other service hard-codes link lengths or limits."""
 
-    joints: list[JointInfo]
+    joints: list[JointInfo]  # in ARM_JOINT_NAMES order
     control_dt: float
-    gripper: str
-    grippers: list[str]
-    camera: CameraModel
-    params: dict[str, Any]  # the full kinematic description (grasp_bus.kinematics reads it)
+    timestep: float
+    geometry: ScaraGeometry
+    gripper: str  # the one mounted now
+    grippers: list[GripperInfo]  # every model the sim can mount, the mounted one among them
+    camera_mount: CameraMount
+    table_top_z: float
+    workspace: list[float]  # xmin, xmax, ymin, ymax of object centres
+    objects: list[ObjectInfo]  # one per OBJECT_NAMES
+    distractors: list[str]  # names of the unknown objects a scene may hold
+    observation_pose: list[float]  # arm q from which the camera sees the whole workspace
+    camera: CameraModel | None = None  # the live camera when the sim answered (bus replies)
+
+    @property
+    def mounted(self) -> GripperInfo:
+        """The gripper mounted now."""
+        return self.gripper_info(self.gripper)
+
+    def gripper_info(self, name: str) -> GripperInfo:
+        for g in self.grippers:
+            if g.name == name:
+                return g
+        raise KeyError(name)
+
+    def object(self, name: str) -> ObjectInfo:
+        for o in self.objects:
+            if o.name == name:
+                return o
+        raise KeyError(name)
+
+    def validate(self) -> None:
+        if tuple(j.name for j in self.joints) != ARM_JOINT_NAMES:
+            raise _bad(f"joints must be {', '.join(ARM_JOINT_NAMES)} in that order")
+        if len(self.observation_pose) != len(ARM_JOINT_NAMES) or len(self.workspace) != 4:
+            raise _bad("observation_pose needs 4 values and workspace 4")
+        self.geometry.validate()
+        self.camera_mount.validate()
+        for g in self.grippers:
+            g.validate()
+        for o in self.objects:
+            o.validate()
+        if sorted(g.name for g in self.grippers) != sorted(GRIPPER_NAMES):
+            raise _bad(f"grippers must describe {', '.join(GRIPPER_NAMES)}")
+        if sorted(o.name for o in self.objects) != sorted(OBJECT_NAMES):
+            raise _bad(f"objects must describe {', '.join(OBJECT_NAMES)}")
+        if self.gripper not in GRIPPER_NAMES:
+            raise _bad(f"unknown gripper {self.gripper!r} (known: {', '.join(GRIPPER_NAMES)})")
+        if self.camera is not None:
+            self.camera.validate()
 
 
 class RobotState(Message, kw_only=True, forbid_unknown_fields=True):
@@ -265,6 +397,11 @@ class ResetRequest(Message, kw_only=True, forbid_unknown_fields=True):
     poses: dict[str, list[float]] | None = None  # name -> (x, y, yaw) instead of the drawn pose
 
     def validate(self) -> None:
+        if self.gripper is not None and self.gripper not in GRIPPER_NAMES:
+            raise _bad(f"unknown gripper {self.gripper!r} (known: {', '.join(GRIPPER_NAMES)})")
+        for name in self.objects or []:
+            if name not in OBJECT_NAMES:
+                raise _bad(f"unknown object {name!r} (known: {', '.join(OBJECT_NAMES)})")
         if not 0 <= self.distractors <= MAX_DISTRACTORS:
             raise _bad(f"distractors must be in 0..{MAX_DISTRACTORS}, got {self.distractors}")
         if self.seed < 0 or self.seed >= 2**63:
@@ -305,7 +442,9 @@ def _lease_valid(owner: list[str], motion_id: str, heartbeat_timeout: float) -> 
     for k in owner:
         parts = k.split("/")
         if len(parts) != 5 or parts[0] != "grasp" or parts[3] != "alive" or "*" in k:
-            raise _bad(f"owner {k!r} is not a liveliness key grasp/<service>/v1/alive/<instance>")
+            raise _bad(
+                f"owner {k!r} is not a liveliness key grasp/<service>/<version>/alive/<instance>"
+            )
     if not 1 <= len(motion_id) <= 64:
         raise _bad("motion_id must be 1..64 characters (the id its heartbeats carry)")
     if not (math.isfinite(heartbeat_timeout) and 0.2 <= heartbeat_timeout <= 5.0):
@@ -313,7 +452,7 @@ def _lease_valid(owner: list[str], motion_id: str, heartbeat_timeout: float) -> 
 
 
 class Heartbeat(Message, kw_only=True, forbid_unknown_fields=True):
-    """The motion owner's deadman pulse on grasp/sim/v1/heartbeat while a motion runs."""
+    """The motion owner's deadman pulse on grasp/sim/<version>/heartbeat while a motion runs."""
 
     motion_id: str
     stamp: float = 0.0
@@ -324,9 +463,7 @@ class ExecuteRequest(Message, kw_only=True, forbid_unknown_fields=True):
 
     points: list[list[float]]
     dt: float
-    joints: list[str] = msgspec.field(
-        default_factory=lambda: ["shoulder", "elbow", "lift", "wrist"]
-    )
+    joints: list[str] = msgspec.field(default_factory=lambda: list(ARM_JOINT_NAMES))
     # The motion lease (see MotionLease): who owns the motion and how it proves it is still there.
     owner: list[str] = msgspec.field(default_factory=list)
     motion_id: str = ""
@@ -498,8 +635,6 @@ class ReloadReply(Message, kw_only=True, forbid_unknown_fields=True):
 
 # --- planner ---------------------------------------------------------------------------
 
-OBJECT_NAMES = ("cylinder", "parallelepiped", "toroid")
-
 
 class GraspRequest(Message, kw_only=True, forbid_unknown_fields=True):
     """Pick the named object; ``gripper`` set to another tool rebuilds the scene with it."""
@@ -516,8 +651,8 @@ class GraspRequest(Message, kw_only=True, forbid_unknown_fields=True):
             _lease_valid([self.owner], "grasp", 1.0)
         if self.object not in OBJECT_NAMES:
             raise _bad(f"unknown object {self.object!r} (known: {', '.join(OBJECT_NAMES)})")
-        if self.gripper is not None and self.gripper not in ("two", "three"):
-            raise _bad(f"unknown gripper {self.gripper!r} (known: two, three)")
+        if self.gripper is not None and self.gripper not in GRIPPER_NAMES:
+            raise _bad(f"unknown gripper {self.gripper!r} (known: {', '.join(GRIPPER_NAMES)})")
         if not (math.isfinite(self.hold_s) and 0.0 <= self.hold_s <= 30.0):
             raise _bad(f"hold_s must be in [0, 30] s, got {self.hold_s}")
 
@@ -532,7 +667,7 @@ class Stage(Message, kw_only=True, forbid_unknown_fields=True):
 
 
 class PickProgress(Message, kw_only=True, forbid_unknown_fields=True):
-    """A stage of the pick running now, as it starts and as it ends (grasp/planner/v1/progress)."""
+    """A stage of the pick running now, as it starts and as it ends (grasp/planner/<version>/progress)."""
 
     object: str
     stage: str

@@ -1,6 +1,6 @@
 """A Zenoh router for the local stack: a zenoh session in router mode (docker uses zenohd).
 
-It also answers ``grasp/router/v1/health`` and holds a liveliness token, so the supervisor
+It also answers ``grasp/router/v2/health`` and holds a liveliness token, so the supervisor
 and ``grasp status`` can tell a frozen router from a live one, and it drops oversized
 messages per key (grasp_bus.limits) before any service sees them.
 """

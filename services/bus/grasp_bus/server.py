@@ -44,7 +44,7 @@ class Handler:
 
 
 class Service:
-    """Serve ``handlers`` under ``grasp/<name>/v1/`` and hold the service's liveliness token."""
+    """Serve ``handlers`` under ``grasp/<name>/v2/`` and hold the service's liveliness token."""
 
     def __init__(
         self,

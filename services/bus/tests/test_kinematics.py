@@ -6,25 +6,26 @@ checks that it still matches World.description().
 
 from __future__ import annotations
 
-import json
 import math
 from pathlib import Path
 
+import msgspec
 import numpy as np
 import pytest
 
 from grasp_bus.kinematics import Scara, min_jerk, wrap_angle
+from grasp_bus.messages import RobotDescription
 
 FIXTURE = Path(__file__).parent / "data" / "scara_description.json"
 
 
 @pytest.fixture(scope="module")
-def desc() -> dict:
-    return json.loads(FIXTURE.read_text())
+def desc() -> RobotDescription:
+    return msgspec.json.decode(FIXTURE.read_bytes(), type=RobotDescription)
 
 
 @pytest.fixture(scope="module")
-def scara(desc: dict) -> Scara:
+def scara(desc: RobotDescription) -> Scara:
     return Scara.from_description(desc)
 
 
@@ -32,9 +33,9 @@ def _random_q(scara: Scara, rng: np.random.Generator) -> np.ndarray:
     return rng.uniform(scara.lower, scara.upper)
 
 
-def test_from_description_reads_geometry(desc: dict, scara: Scara) -> None:
-    assert scara.l1 == pytest.approx(desc["l1"])
-    assert scara.l2 == pytest.approx(desc["l2"])
+def test_from_description_reads_geometry(desc: RobotDescription, scara: Scara) -> None:
+    assert scara.l1 == pytest.approx(desc.geometry.l1)
+    assert scara.l2 == pytest.approx(desc.geometry.l2)
     assert [j.name for j in scara.joints] == ["shoulder", "elbow", "lift", "wrist"]
     assert np.all(scara.max_velocity > 0)
 
@@ -55,8 +56,8 @@ def test_fk_ik_round_trip(scara: Scara) -> None:
         assert scara.reachable(x, y, z, yaw)
 
 
-def test_workspace_is_reachable(desc: dict, scara: Scara) -> None:
-    xmin, xmax, ymin, ymax = desc["workspace"]
+def test_workspace_is_reachable(desc: RobotDescription, scara: Scara) -> None:
+    xmin, xmax, ymin, ymax = desc.workspace
     zmin, zmax = scara.z_range()
     for x in np.linspace(xmin, xmax, 7):
         for y in np.linspace(ymin, ymax, 7):

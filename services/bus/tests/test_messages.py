@@ -7,6 +7,8 @@ import pytest
 from grasp_bus import keys
 from grasp_bus.errors import BusError, ErrorCode
 from grasp_bus.messages import (
+    GRIPPER_NAMES,
+    OBJECT_NAMES,
     CaptureRequest,
     DetectRequest,
     ExecuteRequest,
@@ -14,6 +16,7 @@ from grasp_bus.messages import (
     GripperRequest,
     Image,
     ResetRequest,
+    RobotDescription,
     TruthRequest,
     decode,
     encode,
@@ -21,12 +24,12 @@ from grasp_bus.messages import (
 
 
 def test_keys_are_versioned_and_parse():
-    assert keys.SIM_FRAME == "grasp/sim/v1/frame"
-    assert keys.parse("grasp/detector/v1/detect") == ("detector", "v1", "detect")
-    assert keys.alive("sim") == "grasp/sim/v1/alive/**"
-    assert keys.alive("sim", "abc") == "grasp/sim/v1/alive/abc"
+    assert keys.SIM_FRAME == "grasp/sim/v2/frame"
+    assert keys.parse("grasp/detector/v2/detect") == ("detector", "v2", "detect")
+    assert keys.alive("sim") == "grasp/sim/v2/alive/**"
+    assert keys.alive("sim", "abc") == "grasp/sim/v2/alive/abc"
     with pytest.raises(ValueError, match="not of the form"):
-        keys.parse("other/sim/v1")
+        keys.parse("other/sim/v2")
 
 
 def test_round_trip_keeps_every_field():
@@ -67,7 +70,7 @@ def test_image_byte_count_must_match_size():
 
 
 def test_trajectory_validation():
-    lease = {"owner": ["grasp/planner/v1/alive/abc"], "motion_id": "m1"}
+    lease = {"owner": ["grasp/planner/v2/alive/abc"], "motion_id": "m1"}
     ok = ExecuteRequest(points=[[0.0, 0.0, 0.0, 0.0]], dt=0.01, **lease)
     assert decode(encode(ok), ExecuteRequest).points == [[0.0, 0.0, 0.0, 0.0]]
     for bad, msg in [
@@ -102,3 +105,24 @@ def test_reset_request_bounds():
     with pytest.raises(BusError, match="distractors"):
         decode(encode(ResetRequest(seed=1, distractors=99)), ResetRequest)
     assert decode(encode(ResetRequest(seed=3)), ResetRequest).gripper is None
+    with pytest.raises(BusError, match="unknown gripper"):
+        decode(encode(ResetRequest(seed=1, gripper="four")), ResetRequest)
+    with pytest.raises(BusError, match="unknown object"):
+        decode(encode(ResetRequest(seed=1, objects=["cube"])), ResetRequest)
+
+
+def test_robot_description_is_typed_and_checked():
+    from pathlib import Path
+
+    raw = (Path(__file__).parent / "data" / "scara_description.json").read_bytes()
+    desc = msgspec.json.decode(raw, type=RobotDescription)
+    back = decode(encode(desc), RobotDescription)
+    assert back == desc and back.mounted.name == back.gripper
+    assert [o.name for o in back.objects] == list(OBJECT_NAMES)
+    assert sorted(g.name for g in back.grippers) == sorted(GRIPPER_NAMES)
+    with pytest.raises(BusError, match="unknown object"):
+        bad = msgspec.structs.replace(desc, objects=[*desc.objects[:2], desc.objects[2]])
+        bad.objects[2] = msgspec.structs.replace(bad.objects[2], name="cube")
+        decode(encode(bad), RobotDescription)
+    with pytest.raises(BusError, match="not a valid RobotDescription"):
+        decode(encode({**msgspec.to_builtins(desc), "params": {}}), RobotDescription)

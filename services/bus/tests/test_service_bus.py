@@ -15,7 +15,7 @@ from grasp_bus.server import Handler, Service
 
 
 def _req(command):
-    return GripperRequest(command=command, owner=["grasp/operator/v1/alive/test"], motion_id="t")
+    return GripperRequest(command=command, owner=["grasp/operator/v2/alive/test"], motion_id="t")
 
 
 def _gripper(req):
@@ -43,7 +43,7 @@ def served(router):
         svc.close()
 
 
-def _key(resource, version="v1"):
+def _key(resource, version="v2"):
     return keys.key("testsvc", resource, version)
 
 
@@ -56,7 +56,7 @@ def test_reply_and_liveliness(served, session):
 @pytest.mark.parametrize(
     "key,payload,code,text",
     [
-        (_key("gripper", "v2"), None, ErrorCode.VERSION_MISMATCH, "speaks v1"),
+        (_key("gripper", "v3"), None, ErrorCode.VERSION_MISMATCH, "speaks v2"),
         (_key("nothing"), None, ErrorCode.UNKNOWN_RESOURCE, "no resource 'nothing'"),
         (_key("gripper"), b"\x93\x01\x02", ErrorCode.BAD_REQUEST, "not a valid GripperRequest"),
         (_key("gripper"), b"x" * 5000, ErrorCode.PAYLOAD_TOO_LARGE, "exceeds the 1000-byte"),

@@ -6,7 +6,7 @@ Uses the stack at ``-e`` (default tcp/127.0.0.1:7447) when a router answers ther
 whatever is missing (router on a free port, grasp-sim, grasp-detector) and stops what it
 started, by pid. Frames: when this bench started the sim, it captures a few real frames,
 stops the sim (so its renderer does not share the CPU) and replays them on
-grasp/sim/v1/frame as fast as the detector takes them: the stream figure is then the
+grasp/sim/v2/frame as fast as the detector takes them: the stream figure is then the
 detector's throughput through the bus. With a sim it did not start, it measures that sim's
 stream as it is. Stream latency is frame stamp -> detections received.
 """

@@ -22,10 +22,10 @@ from dataclasses import dataclass
 import cv2
 import numpy as np
 
-from grasp_bus.messages import Detection
+from grasp_bus.messages import OBJECT_NAMES, Detection
 
 MODEL_ID = "classic-opencv-v1"
-CLASSES = ("cylinder", "parallelepiped", "toroid")
+CLASSES = OBJECT_NAMES
 
 
 @dataclass

@@ -37,7 +37,7 @@ def build_parser() -> argparse.ArgumentParser:
         "--stream",
         action=argparse.BooleanOptionalAction,
         default=False,
-        help="also detect on grasp/sim/v1/frame and publish on grasp/detector/v1/detections "
+        help="also detect on grasp/sim/v2/frame and publish on grasp/detector/v2/detections "
         "(off by default; detect queries always go first: a frame is skipped while one waits)",
     )
     p.add_argument(

@@ -25,7 +25,9 @@ from torchvision.models.detection.roi_heads import RoIHeads
 from torchvision.models.detection.transform import GeneralizedRCNNTransform
 from torchvision.ops import MultiScaleRoIAlign, box_iou
 
-CLASSES = ("cylinder", "parallelepiped", "toroid")  # label i+1; 0 is background
+from grasp_bus.messages import OBJECT_NAMES
+
+CLASSES = OBJECT_NAMES  # label i+1; 0 is background
 BACKBONES = ("compact", "vgg16")
 IMAGE_SIZE = 224
 WEIGHTS_DIR = Path(__file__).resolve().parent / "weights"

@@ -4,7 +4,7 @@
 
 Each sample is a fresh seeded scene seen from the observation pose: the detector's box of the
 parallelepiped is cropped by grasp_bus.crops (exactly as the planner crops it for the angle
-service) and labelled with the true angle from the sim (grasp/sim/v1/truth). The folder has
+service) and labelled with the true angle from the sim (grasp/sim/v2/truth). The folder has
 the layout of ``python -m grasp_sim.dataset angle`` (rgb/, binary/, labels.json), so the same
 training command reads either.
 """

@@ -22,6 +22,8 @@ from grasp_bus.config import DEFAULT_ENDPOINT, make_config
 from grasp_bus.errors import BusError
 from grasp_bus.grasping import SUCCESS_RISE
 from grasp_bus.messages import (
+    GRIPPER_NAMES,
+    OBJECT_NAMES,
     GraspRequest,
     GraspResult,
     ResetRequest,
@@ -30,8 +32,8 @@ from grasp_bus.messages import (
     TruthReply,
 )
 
-OBJECTS = ("cylinder", "parallelepiped", "toroid")
-GRIPPERS = ("two", "three")
+OBJECTS = OBJECT_NAMES
+GRIPPERS = GRIPPER_NAMES
 log = logging.getLogger("grasp-bench")
 
 
@@ -59,7 +61,7 @@ def _episodes(session: zenoh.Session, args: argparse.Namespace) -> dict:
                 timeout=args.timeout,
             )
             desc = call_retry(session, keys.SIM_ROBOT, None, RobotDescription, timeout=args.timeout)
-            rest_z = float(desc.params["objects"][obj]["rest_z"])
+            rest_z = desc.object(obj).rest_z
             res = call_retry(
                 session,
                 keys.PLANNER_GRASP,

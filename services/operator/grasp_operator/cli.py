@@ -21,6 +21,8 @@ from grasp_bus.config import add_zenoh_args, config_from_args
 from grasp_bus.crops import square_crop
 from grasp_bus.errors import BusError, ErrorCode
 from grasp_bus.messages import (
+    GRIPPER_NAMES,
+    OBJECT_NAMES,
     AngleReply,
     AngleRequest,
     CaptureRequest,
@@ -300,7 +302,7 @@ def build_parser() -> argparse.ArgumentParser:
     st.set_defaults(fn=cmd_status)
     r = sub.add_parser("reset", help="new scene from a seed")
     r.add_argument("--seed", type=int, required=True)
-    r.add_argument("--gripper", choices=["two", "three"], default=None)
+    r.add_argument("--gripper", choices=GRIPPER_NAMES, default=None)
     r.add_argument("--distractors", type=int, default=0)
     r.set_defaults(fn=cmd_reset)
     s = sub.add_parser("snapshot", help="save the current camera frame as a PNG")
@@ -308,10 +310,10 @@ def build_parser() -> argparse.ArgumentParser:
     s.add_argument("--raw", action="store_true", help="the frame only, nothing drawn")
     s.set_defaults(fn=cmd_snapshot)
     k = sub.add_parser("pick", help="pick up the named object")
-    k.add_argument("object", choices=["cylinder", "parallelepiped", "toroid"])
+    k.add_argument("object", choices=OBJECT_NAMES)
     k.add_argument(
         "--gripper",
-        choices=["two", "three"],
+        choices=GRIPPER_NAMES,
         default=None,
         help="tool to use; a different one than mounted rebuilds the scene from its seed",
     )

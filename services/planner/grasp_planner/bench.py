@@ -9,21 +9,22 @@ Ruckig calculation alone and with sampling at the control rate.
 from __future__ import annotations
 
 import argparse
-import json
 import time
 
+import msgspec
 import numpy as np
 
 from grasp_bus.kinematics import Scara
+from grasp_bus.messages import RobotDescription
 from grasp_bus.report import print_report
 from grasp_planner.trajectory import Limits, _otg, plan
 
 
-def run(n: int, seed: int, desc: dict) -> dict:
+def run(n: int, seed: int, desc: RobotDescription) -> dict:
     """Time n random plans; returns microsecond percentiles."""
     kin = Scara.from_description(desc)
     lim = Limits.from_scara(kin)
-    dt = float(desc["control_dt"])
+    dt = desc.control_dt
     rng = np.random.default_rng(seed)
     pairs = [
         (rng.uniform(kin.lower, kin.upper), rng.uniform(kin.lower, kin.upper)) for _ in range(n)
@@ -75,8 +76,8 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--json", action="store_true")
     args = p.parse_args(argv)
     if args.description:
-        with open(args.description) as f:
-            desc = json.load(f)
+        with open(args.description, "rb") as f:
+            desc = msgspec.json.decode(f.read(), type=RobotDescription)
     else:
         try:  # the sim builds the description in-process when it is installed alongside
             from grasp_sim.world import World

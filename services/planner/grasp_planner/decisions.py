@@ -13,7 +13,7 @@ import numpy as np
 from grasp_bus.errors import BusError, ErrorCode
 from grasp_bus.grasping import APPROACH_Z, LIFT, grasp_height, grasp_yaw, lift_for_height
 from grasp_bus.kinematics import Scara
-from grasp_bus.messages import CameraModel, Detection
+from grasp_bus.messages import CameraModel, Detection, RobotDescription
 from grasp_planner.camera import image_angle_to_yaw, pixel_to_plane
 
 REFINE_Z = 0.26  # TCP height of the second look, camera straight above the object
@@ -55,14 +55,19 @@ def world_yaw(camera: CameraModel, image_angle_deg: float) -> float:
 
 
 def above_pose(
-    kin: Scara, params: dict, name: str, xy: np.ndarray, yaw: float | None, q_ref: np.ndarray
+    kin: Scara,
+    desc: RobotDescription,
+    name: str,
+    xy: np.ndarray,
+    yaw: float | None,
+    q_ref: np.ndarray,
 ) -> np.ndarray:
     """Arm pose above the object, checked to reach the grasp height too; OUT_OF_LIMITS if not."""
-    tool_yaw, sym = grasp_yaw(params, name, yaw or 0.0)
+    tool_yaw, sym = grasp_yaw(desc, name, yaw or 0.0)
     x, y = float(xy[0]), float(xy[1])
     try:
         q_above = kin.ik(x, y, APPROACH_Z, tool_yaw, yaw_symmetry=sym, q_ref=q_ref)
-        kin.ik(x, y, grasp_height(params), tool_yaw, yaw_symmetry=sym, q_ref=q_above)
+        kin.ik(x, y, grasp_height(desc), tool_yaw, yaw_symmetry=sym, q_ref=q_above)
     except ValueError as err:
         raise BusError(
             ErrorCode.OUT_OF_LIMITS, f"the {name} at ({x:.3f}, {y:.3f}) m is out of reach: {err}"
@@ -70,9 +75,11 @@ def above_pose(
     return q_above
 
 
-def look_pose(kin: Scara, params: dict, xy: np.ndarray, q_above: np.ndarray) -> np.ndarray | None:
+def look_pose(
+    kin: Scara, desc: RobotDescription, xy: np.ndarray, q_above: np.ndarray
+) -> np.ndarray | None:
     """Arm pose with the camera straight above xy at REFINE_Z, tool yaw as for the grasp."""
-    off = np.asarray(params["camera_offset_tool"], dtype=float)
+    off = np.asarray(desc.camera_mount.offset_tool, dtype=float)
     _, _, _, yaw = kin.fk(q_above)
     c, s = math.cos(yaw), math.sin(yaw)
     tcp = np.asarray(xy) - np.array([c * off[0] - s * off[1], s * off[0] + c * off[1]])
@@ -84,10 +91,10 @@ def look_pose(kin: Scara, params: dict, xy: np.ndarray, q_above: np.ndarray) -> 
         return None
 
 
-def grasp_and_lift(params: dict, q_above: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+def grasp_and_lift(desc: RobotDescription, q_above: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """The grasp pose (fingertips just above the table) and the lifted pose, below q_above."""
     q_grasp = np.asarray(q_above, dtype=float).copy()
-    q_grasp[2] = lift_for_height(params, grasp_height(params))
+    q_grasp[2] = lift_for_height(desc, grasp_height(desc))
     q_lift = q_grasp.copy()
-    q_lift[2] = lift_for_height(params, grasp_height(params) + LIFT)
+    q_lift[2] = lift_for_height(desc, grasp_height(desc) + LIFT)
     return q_grasp, q_lift

@@ -86,7 +86,7 @@ class PickRun:
     res: GraspResult = field(init=False)
     stage: str = ""
     detail: str = ""
-    params: dict = field(default_factory=dict)
+    desc: RobotDescription | None = None
     kin: Scara | None = None
     limits: Limits | None = None
     dt: float = 0.01
@@ -307,7 +307,7 @@ class Picker:
             a = self._perceive(run, self._angle, frame, det.box)
             run.res.models["angle"] = a.model
             run.yaw = world_yaw(frame.camera, a.angle_deg)
-        run.q_above = above_pose(run.kin, run.params, run.req.object, run.xy, run.yaw, run.q)
+        run.q_above = above_pose(run.kin, run.desc, run.req.object, run.xy, run.yaw, run.q)
 
     # --- the stages ---------------------------------------------------------------------------
 
@@ -319,17 +319,17 @@ class Picker:
             self._sim("reset", ResetRequest(seed=max(seed, 0), gripper=req.gripper), SceneReply)
             desc = self._sim("robot", None, RobotDescription)
             run.detail = f"tool change to the {req.gripper}-finger gripper (scene {seed} rebuilt)"
-        run.params = desc.params
-        run.kin = Scara.from_description(run.params)
+        run.desc = desc
+        run.kin = Scara.from_description(desc)
         run.limits = Limits.from_scara(run.kin, self.speed)
         run.dt = desc.control_dt
         run.res.gripper = desc.gripper
-        run.z_obj = float(run.params["objects"][req.object]["rest_z"])
+        run.z_obj = desc.object(req.object).rest_z
 
     def _observe(self, run: PickRun) -> None:
         run.q = np.asarray(self._sim("state", StateRequest(), RobotState).q)
         self._gripper("open")
-        q_obs = np.asarray(run.params["observation_pose"], dtype=float)
+        q_obs = np.asarray(run.desc.observation_pose, dtype=float)
         if np.abs(run.q - q_obs).max() > 1e-3:
             self._move(run, q_obs)
         run.frame = self._look(run)
@@ -348,7 +348,7 @@ class Picker:
         )
 
     def _refine(self, run: PickRun) -> None:
-        q_look = look_pose(run.kin, run.params, run.xy, run.q_above)
+        q_look = look_pose(run.kin, run.desc, run.xy, run.q_above)
         if q_look is None:
             run.detail = "skipped: no arm pose puts the camera above the object"
             return
@@ -364,7 +364,7 @@ class Picker:
         res = run.res
         res.position = [float(run.xy[0]), float(run.xy[1]), run.z_obj]
         res.yaw_deg = None if run.yaw is None else math.degrees(run.yaw)
-        run.q_grasp, run.q_lift = grasp_and_lift(run.params, run.q_above)
+        run.q_grasp, run.q_lift = grasp_and_lift(run.desc, run.q_above)
         self._move(run, run.q_above)
 
     def _descend(self, run: PickRun) -> None:

@@ -1,4 +1,4 @@
-"""grasp-planner on the bus: grasp/planner/v1/grasp runs one whole pick and replies a GraspResult.
+"""grasp-planner on the bus: grasp/planner/v2/grasp runs one whole pick and replies a GraspResult.
 
 One arm does one pick at a time: a request while a pick runs gets a ``busy`` error reply at
 once (no queue, so an operator never waits behind work they cannot see). A pick that fails

@@ -72,7 +72,7 @@ def test_box_on_table_inverts_a_straight_down_camera():
 
 
 def test_poses_above_grasp_and_lift_stack_vertically(params, kin):
-    q_obs = np.asarray(params["observation_pose"], dtype=float)
+    q_obs = np.asarray(params.observation_pose, dtype=float)
     xy = np.array([0.35, 0.05])
     q_above = above_pose(kin, params, "parallelepiped", xy, math.radians(30), q_obs)
     x, y, z, _ = kin.fk(q_above)
@@ -86,20 +86,20 @@ def test_poses_above_grasp_and_lift_stack_vertically(params, kin):
 
 
 def test_an_object_out_of_reach_is_refused_before_any_motion(params, kin):
-    q_obs = np.asarray(params["observation_pose"], dtype=float)
+    q_obs = np.asarray(params.observation_pose, dtype=float)
     with pytest.raises(BusError) as e:
         above_pose(kin, params, "cylinder", np.array([0.9, 0.0]), None, q_obs)
     assert e.value.code == ErrorCode.OUT_OF_LIMITS and "out of reach" in e.value.message
 
 
 def test_look_pose_puts_the_camera_over_the_object(params, kin):
-    q_obs = np.asarray(params["observation_pose"], dtype=float)
+    q_obs = np.asarray(params.observation_pose, dtype=float)
     xy = np.array([0.35, -0.05])
     q_above = above_pose(kin, params, "toroid", xy, None, q_obs)
     q_look = look_pose(kin, params, xy, q_above)
     assert q_look is not None
     x, y, _, yaw = kin.fk(q_look)
-    off = np.asarray(params["camera_offset_tool"], dtype=float)
+    off = np.asarray(params.camera_mount.offset_tool, dtype=float)
     c, s = math.cos(yaw), math.sin(yaw)
     cam_xy = np.array([x, y]) + [c * off[0] - s * off[1], s * off[0] + c * off[1]]
     assert np.allclose(cam_xy, xy, atol=1e-6)

@@ -1,16 +1,18 @@
-import json
 import math
 from pathlib import Path
 
+import msgspec
 import numpy as np
 import pytest
 
 from grasp_bus.kinematics import Scara
+from grasp_bus.messages import RobotDescription
 from grasp_planner.camera import image_angle_to_yaw, pixel_to_plane, world_to_pixel
 from grasp_planner.trajectory import Limits, PlanningError, hold, plan
 
-DESC = json.loads(
-    (Path(__file__).parents[2] / "bus" / "tests" / "data" / "scara_description.json").read_text()
+DESC = msgspec.json.decode(
+    (Path(__file__).parents[2] / "bus" / "tests" / "data" / "scara_description.json").read_bytes(),
+    type=RobotDescription,
 )
 
 

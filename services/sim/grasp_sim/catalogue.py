@@ -18,11 +18,12 @@ from pathlib import Path
 import mujoco
 import numpy as np
 
+from grasp_bus.messages import ARM_JOINT_NAMES, GRIPPER_NAMES, OBJECT_NAMES
 from grasp_bus.messages import MAX_DISTRACTORS as _CONTRACT_MAX_DISTRACTORS
 
-GRIPPERS = ("two", "three")
-OBJECT_CLASSES = ("cylinder", "parallelepiped", "toroid")
-ARM_JOINTS = ("shoulder", "elbow", "lift", "wrist")
+GRIPPERS = GRIPPER_NAMES  # the names are the contract's (grasp_bus.messages)
+OBJECT_CLASSES = OBJECT_NAMES
+ARM_JOINTS = ARM_JOINT_NAMES
 CAMERA = "gripper_cam"
 TABLE_MATERIALS = ("table_flat", "table_gradient", "table_checker", "table_noise")
 LIGHTS = ("key", "fill")  # key light casts shadows, fill light does not

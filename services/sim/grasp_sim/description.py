@@ -1,8 +1,8 @@
 """The robot description: geometry measured from a compiled model, so it never drifts from it.
 
-``analyse()`` gives what ``World.description()`` publishes on ``grasp/sim/v1/robot`` for one
-gripper model (kinematics, joint limits, camera, gripper, objects); grasp_bus.kinematics.Scara
-is built from it.
+``analyse()`` gives the typed grasp_bus.messages.RobotDescription that ``World.description()``
+returns and ``grasp/sim/<version>/robot`` carries, for one gripper model (kinematics, joint
+limits, camera mount, gripper, objects); grasp_bus.kinematics.Scara is built from it.
 """
 
 from __future__ import annotations
@@ -11,10 +11,19 @@ import copy
 import functools
 import math
 
+import msgspec
 import mujoco
 import numpy as np
 
 from grasp_bus.kinematics import Scara
+from grasp_bus.messages import (
+    CameraMount,
+    GripperInfo,
+    JointInfo,
+    ObjectInfo,
+    RobotDescription,
+    ScaraGeometry,
+)
 from grasp_sim.catalogue import (
     ARM_JOINTS,
     CAMERA,
@@ -29,13 +38,6 @@ from grasp_sim.catalogue import (
     WORKSPACE,
 )
 from grasp_sim.model import ModelIds, compile_model
-
-_SIZE_CONVENTION = {
-    "cylinder": "radius, height",
-    "parallelepiped": "lx, ly, lz (full edges, lx along body x)",
-    "toroid": "major radius, minor radius (lies flat)",
-    "distractor": "bounding box full extents dx, dy, dz",
-}
 
 
 def opening_from_q(gripper: str, pad_base: float, q: np.ndarray) -> float:
@@ -62,30 +64,29 @@ def _arm_geometry(m: mujoco.MjModel, d: mujoco.MjData, ids: ModelIds) -> dict:
     }
 
 
-def _joint_limits(m: mujoco.MjModel) -> list[dict]:
+def _joint_limits(m: mujoco.MjModel) -> list[JointInfo]:
     joints = []
     for n in ARM_JOINTS:
         j = m.joint(n)
         vmax, amax, jmax = MOTION_LIMITS[n]
         slide = j.type[0] == mujoco.mjtJoint.mjJNT_SLIDE
         joints.append(
-            {
-                "name": n,
-                "type": "slide" if slide else "hinge",
-                "unit": "m" if slide else "rad",
-                "lower": float(j.range[0]),
-                "upper": float(j.range[1]),
-                "max_velocity": vmax,
-                "max_acceleration": amax,
-                "max_jerk": jmax,
-            }
+            JointInfo(
+                name=n,
+                kind="slide" if slide else "hinge",
+                lower=float(j.range[0]),
+                upper=float(j.range[1]),
+                max_velocity=vmax,
+                max_acceleration=amax,
+                max_jerk=jmax,
+            )
         )
     return joints
 
 
-def _gripper_params(
+def _gripper_info(
     m: mujoco.MjModel, d: mujoco.MjData, ids: ModelIds, g: str, tcp: np.ndarray
-) -> tuple[dict, float]:
+) -> tuple[GripperInfo, float]:
     """The gripper's description and its pad base (pad face distance from the axis at q = 0)."""
     pad_z = []
     pad_r = []
@@ -101,106 +102,96 @@ def _gripper_params(
     for fname in ids.fingers:
         ax = d.joint(fname).xaxis  # opening direction in world = tool frame here
         finger_angles.append(math.degrees(math.atan2(ax[1], ax[0])))
-    params = {
-        "name": g,
-        "fingers": len(ids.fingers),
-        "finger_joints": list(ids.fingers),
-        "finger_angles_deg": finger_angles,
-        "closing": "along tool x" if g == "two" else "radial, 120 deg apart",
-        "finger_length": float(palm_z - tip_z),
-        "pad_height": pad_height,
-        "tcp_to_fingertip": float(tcp[2] - tip_z),
-        "max_opening": opening_from_q(g, base, ids.finger_range[:, 1]),
-        "min_opening": opening_from_q(g, base, ids.finger_range[:, 0]),
-        "opening_definition": "gap between pads" if g == "two" else "2 x mean pad radius",
-        "max_squeeze_force": float(m.actuator_forcerange[ids.finger_act[0]][1]),
-    }
-    return params, base
+    info = GripperInfo(
+        name=g,
+        fingers=len(ids.fingers),
+        finger_joints=list(ids.fingers),
+        finger_angles_deg=finger_angles,
+        finger_length=float(palm_z - tip_z),
+        pad_height=pad_height,
+        tcp_to_fingertip=float(tcp[2] - tip_z),
+        min_opening=opening_from_q(g, base, ids.finger_range[:, 0]),
+        max_opening=opening_from_q(g, base, ids.finger_range[:, 1]),
+        max_squeeze_force=float(m.actuator_forcerange[ids.finger_act[0]][1]),
+    )
+    return info, base
 
 
-def _camera(cam_off: np.ndarray, fovy: float) -> dict:
-    return {
-        "name": CAMERA,
-        "offset_tool": [float(v) for v in cam_off],
-        "fovy_deg": fovy,
-        "image_size": list(IMAGE_SIZE),
-        "axes": "camera x = tool x, camera y = tool y, looks along -z (down)",
-        "pixels": "u = cx + fx*X/-Z right, v = cy - fy*Y/-Z down, cx = w/2, cy = h/2",
-    }
-
-
-def _objects() -> dict:
-    return {
-        n: {
-            "kind": OBJECT_SPECS[n].kind,
-            "size": list(OBJECT_SPECS[n].size),
-            "rest_z": OBJECT_SPECS[n].rest_z,
-            "mass": OBJECT_SPECS[n].mass,
-            "bounding_radius": OBJECT_SPECS[n].radius,
-        }
+def _objects() -> list[ObjectInfo]:
+    return [
+        ObjectInfo(
+            name=n,
+            size=list(OBJECT_SPECS[n].size),
+            rest_z=OBJECT_SPECS[n].rest_z,
+            mass=OBJECT_SPECS[n].mass,
+            bounding_radius=OBJECT_SPECS[n].radius,
+        )
         for n in OBJECT_CLASSES
-    }
+    ]
 
 
 def analyse(
     m: mujoco.MjModel, ids: ModelIds, g: str, control_dt: float, timestep: float
-) -> tuple[dict, float]:
-    """Description of gripper model ``g`` (without observation_pose) and its pad base."""
+) -> tuple[RobotDescription, float]:
+    """Description of gripper model ``g`` and its pad base.
+
+    Its ``grippers`` holds this model's gripper alone and its ``observation_pose`` is empty:
+    World fills both (describe(), with_observation_pose()).
+    """
     d = mujoco.MjData(m)
     mujoco.mj_forward(m, d)
     arm = _arm_geometry(m, d, ids)
     anchors, tcp, cam_off = arm["anchors"], arm["tcp"], arm["cam_off"]
-    gripper_desc, pad_base = _gripper_params(m, d, ids, g, tcp)
-    fovy = float(m.cam_fovy[ids.cam])
-    desc = {
-        "schema": "zgrasp.world/1",
-        "robot": "RRP SCARA with wrist roll",
-        "joint_names": list(ARM_JOINTS),
-        "joints": _joint_limits(m),
-        "l1": arm["l1"],
-        "l2": arm["l2"],
-        "base_xy": [float(anchors["shoulder"][0]), float(anchors["shoulder"][1])],
-        "shoulder_z": float(anchors["shoulder"][2]),
-        "tcp_z0": float(tcp[2]),
-        "lift_sign": arm["lift_sign"],
-        "tcp_z_relation": "tcp_z = tcp_z0 + lift_sign * lift",
-        "yaw_offset": float(arm["yaw_offset"]),
-        "yaw_relation": "tool_yaw = shoulder + elbow + wrist + yaw_offset",
-        "elbow_convention": "right: elbow >= 0, left: elbow <= 0",
-        "tool_frame": "x = finger closing axis ('two'), z up; TCP between pad centres",
-        "camera": _camera(cam_off, fovy),
-        "camera_offset_tool": [float(v) for v in cam_off],
-        "camera_fovy_deg": fovy,
-        "image_size": list(IMAGE_SIZE),
-        "control_dt": control_dt,
-        "timestep": timestep,
-        "table_top_z": TABLE_TOP_Z,
-        "workspace": list(WORKSPACE),
-        "gripper": g,
-        **{k: v for k, v in gripper_desc.items() if k not in ("name",)},
-        "objects": _objects(),
-        "object_size_convention": dict(_SIZE_CONVENTION),
-        "distractors": list(DISTRACTORS),
-        "object_classes": list(OBJECT_CLASSES),
-        "grippers_available": list(GRIPPERS),
-        "gripper_params": gripper_desc,
-    }
+    gripper, pad_base = _gripper_info(m, d, ids, g, tcp)
+    desc = RobotDescription(
+        joints=_joint_limits(m),
+        control_dt=control_dt,
+        timestep=timestep,
+        geometry=ScaraGeometry(
+            l1=arm["l1"],
+            l2=arm["l2"],
+            base_xy=[float(anchors["shoulder"][0]), float(anchors["shoulder"][1])],
+            shoulder_z=float(anchors["shoulder"][2]),
+            tcp_z0=float(tcp[2]),
+            lift_sign=arm["lift_sign"],
+            yaw_offset=float(arm["yaw_offset"]),
+        ),
+        gripper=g,
+        grippers=[gripper],
+        camera_mount=CameraMount(
+            name=CAMERA,
+            offset_tool=[float(v) for v in cam_off],
+            fovy_deg=float(m.cam_fovy[ids.cam]),
+            width=IMAGE_SIZE[0],
+            height=IMAGE_SIZE[1],
+        ),
+        table_top_z=TABLE_TOP_Z,
+        workspace=list(WORKSPACE),
+        objects=_objects(),
+        distractors=list(DISTRACTORS),
+        observation_pose=[],
+    )
     return desc, pad_base
 
 
-def observation_pose(desc: dict, kin: Scara) -> np.ndarray:
+def observation_pose(desc: RobotDescription, kin: Scara) -> np.ndarray:
     """Arm q from which gripper_cam sees the whole workspace from above (tool yaw 0)."""
     xmin, xmax, ymin, ymax = WORKSPACE
     centre = np.array([(xmin + xmax) / 2, (ymin + ymax) / 2])
-    off = np.array(desc["camera_offset_tool"][:2])  # tool yaw 0: tool frame = world
+    off = np.array(desc.camera_mount.offset_tool[:2])  # tool yaw 0: tool frame = world
     x, y = centre - off
     return kin.ik(float(x), float(y), OBSERVATION_Z, 0.0, elbow="right")
 
 
-def describe(descs: dict[str, dict], gripper: str) -> dict:
-    """The published description with ``gripper`` mounted (a deep copy, JSON-able)."""
+def with_observation_pose(desc: RobotDescription, q_obs: np.ndarray) -> RobotDescription:
+    """``desc`` with its observation pose set."""
+    return msgspec.structs.replace(desc, observation_pose=[float(v) for v in q_obs])
+
+
+def describe(descs: dict[str, RobotDescription], gripper: str) -> RobotDescription:
+    """The published description with ``gripper`` mounted (a deep copy, every gripper listed)."""
     desc = copy.deepcopy(descs[gripper])
-    desc["grippers"] = {g: copy.deepcopy(descs[g]["gripper_params"]) for g in GRIPPERS}
+    desc.grippers = [copy.deepcopy(descs[g].gripper_info(g)) for g in GRIPPERS]
     return desc
 
 

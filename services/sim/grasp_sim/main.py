@@ -7,6 +7,7 @@ import logging
 
 from grasp_bus.config import add_zenoh_args, config_from_args
 from grasp_bus.logs import setup_logging
+from grasp_bus.messages import GRIPPER_NAMES
 from grasp_bus.server import serve_until_signal
 
 log = logging.getLogger("grasp-sim")
@@ -30,7 +31,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--seed", type=int, default=0, help="seed of the first scene")
     p.add_argument(
         "--gripper",
-        choices=["two", "three"],
+        choices=GRIPPER_NAMES,
         default=None,
         help="gripper of the first scene (default: drawn from the seed)",
     )

@@ -85,7 +85,7 @@ def run_episode(world: World, seed: int, obj: str, gripper: str) -> dict:
         q_grasp = q_above.copy()
         q_grasp[2] = lift_for_height(desc, z_grasp)
         q_lift = q_grasp.copy()
-        q_lift[2] += LIFT / desc["lift_sign"]
+        q_lift[2] += LIFT / desc.geometry.lift_sign
     except ValueError as exc:
         result["reason"] = str(exc)
         return result

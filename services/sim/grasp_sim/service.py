@@ -5,7 +5,7 @@ every service). ``trace`` returns the arm's joints at every control step of the 
 motion, with wall-clock stamps: how fault tests read what the arm did after a failure.
 
 Motions are leased (grasp_bus.motion): execute and gripper name their owners and carry a
-motion id whose heartbeats arrive on grasp/sim/v1/heartbeat. The arm is held still, with the
+motion id whose heartbeats arrive on grasp/sim/v2/heartbeat. The arm is held still, with the
 reason logged, published in RobotState.fault and sent back as the error, as soon as an owner's
 token vanishes, heartbeats stop, the deadline passes or a real-time motion falls behind.
 
@@ -26,6 +26,7 @@ from collections import deque
 from concurrent.futures import Future
 
 import cv2
+import msgspec
 import numpy as np
 import zenoh
 
@@ -41,7 +42,6 @@ from grasp_bus.messages import (
     GripperRequest,
     Heartbeat,
     Image,
-    JointInfo,
     ObjectPose,
     ResetRequest,
     RobotDescription,
@@ -153,12 +153,12 @@ class SimService:
     # --- helpers ---------------------------------------------------------------------------
 
     def _joint_limits(self) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-        by_name = {j["name"]: j for j in self._desc["joints"]}
+        by_name = {j.name: j for j in self._desc.joints}
         js = [by_name[n] for n in ARM_JOINTS]
         return (
-            np.array([j["lower"] for j in js]),
-            np.array([j["upper"] for j in js]),
-            np.array([j["max_velocity"] for j in js]),
+            np.array([j.lower for j in js]),
+            np.array([j.upper for j in js]),
+            np.array([j.max_velocity for j in js]),
         )
 
     def _camera_model(self) -> CameraModel:
@@ -314,28 +314,9 @@ class SimService:
     # --- handlers --------------------------------------------------------------------------
 
     def on_robot(self, _req: TruthRequest) -> RobotDescription:
-        """The robot description (joints with limits, camera, kinematic parameters)."""
-        joints = [
-            JointInfo(
-                name=j["name"],
-                kind=j["type"],
-                lower=j["lower"],
-                upper=j["upper"],
-                max_velocity=j["max_velocity"],
-                max_acceleration=j["max_acceleration"],
-                max_jerk=j["max_jerk"],
-            )
-            for j in self._desc["joints"]
-        ]
+        """The robot description (joints with limits, geometry, grippers, the live camera)."""
         with self.lock:
-            return RobotDescription(
-                joints=joints,
-                control_dt=self.world.control_dt,
-                gripper=self.world.gripper,
-                grippers=list(GRIPPERS),
-                camera=self._camera_model(),
-                params=self.world.description(),
-            )
+            return msgspec.structs.replace(self.world.description(), camera=self._camera_model())
 
     def on_reset(self, req: ResetRequest) -> SceneReply:
         """Build a new scene from a seed."""

@@ -23,6 +23,7 @@ import mujoco
 import numpy as np
 
 from grasp_bus.kinematics import Scara, wrap_angle
+from grasp_bus.messages import RobotDescription
 from grasp_sim import description as _description
 from grasp_sim.apply import apply_scene
 from grasp_sim.catalogue import (
@@ -80,7 +81,7 @@ class World:
         self.models: dict[str, mujoco.MjModel] = {}
         self._datas: dict[str, mujoco.MjData] = {}
         self._ids: dict[str, ModelIds] = {}
-        self._desc: dict[str, dict] = {}
+        self._desc: dict[str, RobotDescription] = {}
         self._pad_base: dict[str, float] = {}  # pad face distance from the tool axis at q = 0
         for g in GRIPPERS:
             m = compile_model(g, self.timestep)
@@ -93,7 +94,7 @@ class World:
         self._scara = Scara.from_description(self._desc["two"])
         self._q_obs = _description.observation_pose(self._desc["two"], self._scara)
         for g in GRIPPERS:
-            self._desc[g]["observation_pose"] = self._q_obs.tolist()
+            self._desc[g] = _description.with_observation_pose(self._desc[g], self._q_obs)
         self.gripper: str = "two"
         self.model: mujoco.MjModel = self.models["two"]
         self.data: mujoco.MjData = self._datas["two"]
@@ -159,8 +160,8 @@ class World:
         """xmin, xmax, ymin, ymax of object centres (all reachable, all in the overview image)."""
         return WORKSPACE
 
-    def description(self) -> dict:
-        """Everything a planner needs (kinematics, limits, camera, gripper, objects), JSON-able."""
+    def description(self) -> RobotDescription:
+        """Everything a planner needs (kinematics, limits, camera mount, grippers, objects)."""
         return _description.describe(self._desc, self.gripper)
 
     # ------------------------------------------------------------------ arm

@@ -6,6 +6,7 @@ import json
 import math
 from pathlib import Path
 
+import msgspec
 import mujoco
 import numpy as np
 import pytest
@@ -141,7 +142,7 @@ def test_fk_matches_simulation(world: World, gripper: str) -> None:
         np.testing.assert_allclose(pos, (x, y, z), atol=1e-9)
         assert math.cos(yaw - fyaw) == pytest.approx(1.0)
         cam, rot = world.camera_pose()
-        off = np.array(world.description()["camera_offset_tool"])
+        off = np.array(world.description().camera_mount.offset_tool)
         tool = np.array(
             [[math.cos(yaw), -math.sin(yaw), 0], [math.sin(yaw), math.cos(yaw), 0], [0, 0, 1]]
         )
@@ -164,29 +165,32 @@ def test_observation_pose_sees_workspace(world: World) -> None:
 
 def test_gripper_open_close(world: World) -> None:
     world.reset(4, "two", objects=["cylinder"])
-    desc = world.description()
-    assert world.gripper_opening() == pytest.approx(desc["max_opening"])
-    assert desc["max_opening"] >= 0.09
+    grip = world.description().mounted
+    assert grip.name == "two"
+    assert world.gripper_opening() == pytest.approx(grip.max_opening)
+    assert grip.max_opening >= 0.09
     opening, held = world.actuate_gripper("close")
-    assert held is None and opening == pytest.approx(desc["min_opening"], abs=2e-3)
+    assert held is None and opening == pytest.approx(grip.min_opening, abs=2e-3)
     opening, _ = world.actuate_gripper("open")
-    assert opening == pytest.approx(desc["max_opening"], abs=2e-3)
+    assert opening == pytest.approx(grip.max_opening, abs=2e-3)
 
 
 def test_description_fixture_up_to_date(world: World) -> None:
     """services/bus/tests/data/scara_description.json must equal World().description()."""
     world.reset(0, "two")
-    current = json.loads(json.dumps(world.description(), sort_keys=True))
-    assert current == json.loads(FIXTURE.read_text()), (
-        'regenerate: python -c "import json; from grasp_sim.world import World; w = World(); '
-        "json.dump(w.description(), open('services/bus/tests/data/scara_description.json', 'w'),"
-        ' indent=2, sort_keys=True)"'
+    current = world.description()
+    current.validate()
+    assert msgspec.to_builtins(current) == json.loads(FIXTURE.read_text()), (
+        'regenerate: python -c "import msgspec; from grasp_sim.world import World; '
+        "open('services/bus/tests/data/scara_description.json', 'wb').write(msgspec.json.format("
+        "msgspec.json.encode(World().description()), indent=2) + b'\\n')\""
     )
     for g in GRIPPERS:
         world.reset(0, g)
         d = world.description()
-        assert d["tcp_z0"] == pytest.approx(current["tcp_z0"])
-        assert d["camera_offset_tool"] == pytest.approx(current["camera_offset_tool"])
+        assert d.gripper == g and d.mounted.name == g
+        assert d.geometry.tcp_z0 == pytest.approx(current.geometry.tcp_z0)
+        assert d.camera_mount.offset_tool == pytest.approx(current.camera_mount.offset_tool)
 
 
 def test_one_seed_is_one_layout_whichever_gripper():
