@@ -10,7 +10,6 @@ import pytest
 from grasp_bus import keys
 from grasp_bus.client import call, call_retry
 from grasp_bus.errors import BusError, ErrorCode
-from grasp_bus.kinematics import min_jerk
 from grasp_bus.messages import (
     CaptureRequest,
     ExecuteReply,
@@ -27,6 +26,8 @@ from grasp_bus.messages import (
 from grasp_bus.motion import MotionCaller
 from grasp_bus.presence import declare_client_token
 from grasp_bus.testing import start_service
+from grasp_robotics.images import image_to_array
+from grasp_robotics.kinematics import min_jerk
 
 ARM = ["shoulder", "elbow", "lift", "wrist"]
 
@@ -75,7 +76,7 @@ def test_frames_stream(sim, session):
     assert len(frames) >= 5, "fewer than 5 frames in 10 s"
     f = frames[-1]
     assert (f.image.width, f.image.height, f.image.encoding) == (224, 224, "rgb8")
-    assert f.image.to_array().std() > 5  # not a blank image
+    assert image_to_array(f.image).std() > 5  # not a blank image
     assert [x.seq for x in frames] == sorted(x.seq for x in frames)
     assert 50 < f.camera.fx < 500 and f.camera.cx == pytest.approx(112)
 

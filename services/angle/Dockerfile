@@ -6,11 +6,11 @@ RUN apt-get update && apt-get install -y --no-install-recommends libglib2.0-0 \
 ENV PYTHONUNBUFFERED=1 GRASP_ZENOH_CONNECT=tcp/zenoh:7447
 WORKDIR /app
 COPY requirements.txt ./
-RUN grep -E '^torch==' requirements.txt > req-torch.txt \
- && pip install --no-cache-dir --index-url https://download.pytorch.org/whl/cpu -r req-torch.txt \
- && grep -E '^(eclipse-zenoh|numpy|opencv-python-headless|msgspec|tqdm|matplotlib)==' requirements.txt > req-angle.txt \
- && pip install --no-cache-dir -r req-angle.txt
+RUN grep -E '^(torch)==' requirements.txt > req-torch.txt \
+ && pip install --no-cache-dir --index-url https://download.pytorch.org/whl/cpu -r req-torch.txt
 COPY services/bus /app/services/bus
+COPY services/robotics /app/services/robotics
 COPY services/angle /app/services/angle
-RUN pip install --no-cache-dir --no-deps /app/services/bus /app/services/angle
+# each package with the dependencies its own pyproject declares, pinned by requirements.txt
+RUN pip install --no-cache-dir -c requirements.txt /app/services/bus /app/services/robotics /app/services/angle
 ENTRYPOINT ["grasp-angle"]

@@ -8,10 +8,10 @@ ENV PYTHONUNBUFFERED=1 GRASP_ZENOH_CONNECT=tcp/zenoh:7447
 WORKDIR /app
 COPY requirements.txt ./
 RUN grep -E '^(torch|torchvision)==' requirements.txt > req-torch.txt \
- && pip install --no-cache-dir --index-url https://download.pytorch.org/whl/cpu -r req-torch.txt \
- && grep -E '^(eclipse-zenoh|numpy|opencv-python-headless|msgspec|tqdm|matplotlib|pycocotools)==' requirements.txt > req-detector.txt \
- && pip install --no-cache-dir -r req-detector.txt
+ && pip install --no-cache-dir --index-url https://download.pytorch.org/whl/cpu -r req-torch.txt
 COPY services/bus /app/services/bus
+COPY services/robotics /app/services/robotics
 COPY services/detector /app/services/detector
-RUN pip install --no-cache-dir --no-deps /app/services/bus /app/services/detector
+# each package with the dependencies its own pyproject declares, pinned by requirements.txt
+RUN pip install --no-cache-dir -c requirements.txt /app/services/bus /app/services/robotics /app/services/detector
 ENTRYPOINT ["grasp-detector"]

@@ -6,10 +6,10 @@ RUN apt-get update && apt-get install -y --no-install-recommends libglib2.0-0 \
 ENV PYTHONUNBUFFERED=1 GRASP_ZENOH_CONNECT=tcp/zenoh:7447
 WORKDIR /app
 COPY requirements.txt ./
-RUN grep -E '^(eclipse-zenoh|numpy|opencv-python-headless|msgspec)==' requirements.txt > req-op.txt \
- && pip install --no-cache-dir -r req-op.txt
 COPY services/bus /app/services/bus
+COPY services/robotics /app/services/robotics
 COPY services/operator /app/services/operator
-RUN pip install --no-cache-dir --no-deps /app/services/bus /app/services/operator
+# each package with the dependencies its own pyproject declares, pinned by requirements.txt
+RUN pip install --no-cache-dir -c requirements.txt /app/services/bus /app/services/robotics /app/services/operator
 WORKDIR /work
 ENTRYPOINT ["grasp"]

@@ -6,9 +6,9 @@ RUN apt-get update && apt-get install -y --no-install-recommends libglib2.0-0 \
 ENV PYTHONUNBUFFERED=1 GRASP_ZENOH_CONNECT=tcp/zenoh:7447
 WORKDIR /app
 COPY requirements.txt ./
-RUN grep -E '^(eclipse-zenoh|numpy|opencv-python-headless|msgspec|ruckig)==' requirements.txt > req-planner.txt \
- && pip install --no-cache-dir -r req-planner.txt
 COPY services/bus /app/services/bus
+COPY services/robotics /app/services/robotics
 COPY services/planner /app/services/planner
-RUN pip install --no-cache-dir --no-deps /app/services/bus /app/services/planner
+# each package with the dependencies its own pyproject declares, pinned by requirements.txt
+RUN pip install --no-cache-dir -c requirements.txt /app/services/bus /app/services/robotics /app/services/planner
 ENTRYPOINT ["grasp-planner"]

@@ -7,9 +7,9 @@ RUN apt-get update \
 ENV MUJOCO_GL=egl PYTHONUNBUFFERED=1 GRASP_ZENOH_CONNECT=tcp/zenoh:7447
 WORKDIR /app
 COPY requirements.txt ./
-RUN grep -E '^(eclipse-zenoh|mujoco|numpy|opencv-python-headless|msgspec|tqdm|pycocotools)==' requirements.txt > req-sim.txt \
- && pip install --no-cache-dir -r req-sim.txt
 COPY services/bus /app/services/bus
+COPY services/robotics /app/services/robotics
 COPY services/sim /app/services/sim
-RUN pip install --no-cache-dir --no-deps /app/services/bus /app/services/sim
+# each package with the dependencies its own pyproject declares, pinned by requirements.txt
+RUN pip install --no-cache-dir -c requirements.txt /app/services/bus /app/services/robotics /app/services/sim
 ENTRYPOINT ["grasp-sim"]

@@ -1,6 +1,6 @@
 """The classic baseline: cv2.minAreaRect on the object's mask, no learning.
 
-Shows what the CNN is worth: the binary mask of a crop (grasp_bus.crops.binarize), its
+Shows what the CNN is worth: the binary mask of a crop (grasp_robotics.crops.binarize), its
 largest outer contour, the minimum-area rectangle around it, and the angle of its long side.
 """
 
@@ -9,13 +9,13 @@ from __future__ import annotations
 import cv2
 import numpy as np
 
-from grasp_bus.crops import binarize
+from grasp_robotics.crops import binarize
 
 
 def mask_angle(mask: np.ndarray) -> float:
     """Angle in [0, 180) of the long side of the largest blob's minimum-area rectangle.
 
-    Measured from image +x towards image up (grasp_bus.crops convention); cv2's own angle
+    Measured from image +x towards image up (grasp_robotics.crops convention); cv2's own angle
     convention changed between versions, so the angle is taken from the box corners.
     """
     m = (np.asarray(mask) > 127).astype(np.uint8)

@@ -19,14 +19,14 @@ import zenoh
 from grasp_bus import keys
 from grasp_bus.client import call, call_retry
 from grasp_bus.config import make_config
-from grasp_bus.crops import CROP_SIZE, binarize
 from grasp_bus.launch import Proc, start_router, start_service
 from grasp_bus.messages import AngleReply, AngleRequest, Image
 from grasp_bus.report import print_report
+from grasp_robotics.crops import CROP_SIZE, binarize
 
 
 def synthetic_crop(angle_deg: float, size: int = CROP_SIZE) -> np.ndarray:
-    """An RGB crop of a 2:1 box at ``angle_deg`` (grasp_bus.crops convention) on a grey table."""
+    """An RGB crop of a 2:1 box at ``angle_deg`` (grasp_robotics.crops convention) on a grey table."""
     img = np.full((size, size, 3), (120, 125, 118), np.uint8)
     t = np.radians(angle_deg)
     d, n = np.array([np.cos(t), -np.sin(t)]), np.array([np.sin(t), np.cos(t)])  # image y is down

@@ -1,6 +1,6 @@
 """Training and evaluation steps shared by train.py and evaluate.py (torchvision-style).
 
-Errors are folded onto the 180-degree circle by grasp_bus.crops.angle_error_deg; outliers are
+Errors are folded onto the 180-degree circle by grasp_robotics.crops.angle_error_deg; outliers are
 the boxplot's (beyond 1.5 IQR of the signed error), as the paper's figure 6 counts them.
 """
 
@@ -18,7 +18,7 @@ from tqdm import tqdm
 
 from grasp_angle.model import encode_angle
 from grasp_angle.presets import TrainAugment, to_tensor
-from grasp_bus.crops import angle_error_deg
+from grasp_robotics.crops import angle_error_deg
 
 
 class NonFiniteLoss(RuntimeError):

@@ -4,7 +4,7 @@
     python -m grasp_angle.evaluate --input all --n 200 --seed 1000 --plot out/angle_boxplot.png --json
 
 Crops come from grasp_sim.dataset.make_angle: seeded scenes, the parallelepiped's ground-truth
-box, grasp_bus.crops.square_crop (the code the live system runs on detector boxes) and
+box, grasp_robotics.crops.square_crop (the code the live system runs on detector boxes) and
 binarize for the binary and classic inputs. Use seeds never used for training (>= 1000).
 Errors are folded on the 180-degree circle; outliers are beyond 1.5 IQR of the signed error.
 """
@@ -24,7 +24,7 @@ from grasp_angle.baseline import classic_angle
 from grasp_angle.engine import error_stats, load_crops
 from grasp_angle.model import DEFAULT_WEIGHTS, CheckpointError, load_checkpoint
 from grasp_angle.presets import DEFAULT_TTA, TTA_MODES, predict, to_input
-from grasp_bus.crops import angle_error_deg
+from grasp_robotics.crops import angle_error_deg
 
 KINDS = ("rgb", "binary", "classic")
 LABELS = {"rgb": "RGB CNN", "binary": "binary CNN", "classic": "minAreaRect"}

@@ -20,7 +20,7 @@ import numpy as np
 import torch
 from torch import nn
 
-from grasp_bus.crops import CROP_SIZE
+from grasp_robotics.crops import CROP_SIZE
 
 INPUTS = ("rgb", "binary")
 FORMAT = "grasp-angle/1"

@@ -1,6 +1,6 @@
 """What the network sees, in training and in serving: one place, so both agree.
 
-Angles are degrees in [0, 180), from image +x towards image up (grasp_bus.crops). Under the
+Angles are degrees in [0, 180), from image +x towards image up (grasp_robotics.crops). Under the
 image transforms used here a label maps as a -> s * a + o (mod 180): rotating the picture
 counter-clockwise by r (as displayed) adds r, a left-right or up-down mirror gives 180 - a.
 The eight exact (pixel-permuting) transforms of the square serve both as training
@@ -16,7 +16,7 @@ import cv2
 import numpy as np
 import torch
 
-from grasp_bus.crops import CROP_SIZE, binarize
+from grasp_robotics.crops import CROP_SIZE, binarize
 
 # (k quarter turns counter-clockwise, then mirror left-right?) -> label map a -> s * a + o
 DIHEDRAL: tuple[tuple[int, bool], ...] = tuple((k, f) for f in (False, True) for k in range(4))
@@ -55,7 +55,7 @@ def rotate_crop(
 ) -> np.ndarray:
     """Rotate counter-clockwise by ``deg`` (as displayed) about the centre; label gets + deg.
 
-    Pixels from outside the crop repeat the edge, as grasp_bus.crops.square_crop pads.
+    Pixels from outside the crop repeat the edge, as grasp_robotics.crops.square_crop pads.
     """
     h, w = img.shape[:2]
     m = cv2.getRotationMatrix2D(((w - 1) / 2.0, (h - 1) / 2.0), float(deg), float(scale))
@@ -69,7 +69,7 @@ def to_input(crop_rgb: np.ndarray, input_kind: str) -> np.ndarray:
 
 
 def resize_crop(img: np.ndarray, input_kind: str) -> np.ndarray:
-    """Bring a square crop of any size to 50x50 as grasp_bus.crops does (binary stays 0/255)."""
+    """Bring a square crop of any size to 50x50 as grasp_robotics.crops does (binary stays 0/255)."""
     h, w = img.shape[:2]
     if (h, w) != (CROP_SIZE, CROP_SIZE):
         interp = cv2.INTER_AREA if max(h, w) > CROP_SIZE else cv2.INTER_LINEAR

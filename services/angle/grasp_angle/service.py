@@ -18,11 +18,12 @@ from grasp_angle.presets import DEFAULT_TTA, TTA_MODES, predict, resize_crop
 from grasp_bus.errors import BusError, ErrorCode
 from grasp_bus.messages import AngleReply, AngleRequest, ReloadReply, ReloadRequest
 from grasp_bus.server import Handler, Service
+from grasp_robotics.images import image_to_array
 
 log = logging.getLogger("grasp-angle")
 
 MIN_SIDE = 16  # smaller crops carry no usable angle
-MAX_SIDE = 512  # a crop, not a frame: grasp_bus.crops makes 50x50
+MAX_SIDE = 512  # a crop, not a frame: grasp_robotics.crops makes 50x50
 MAX_ESTIMATE_PAYLOAD = 1024 * 1024  # a 512x512 rgb8 crop plus framing
 ENCODINGS = {"rgb": ("rgb8", "jpeg"), "binary": ("mono8",)}
 
@@ -39,7 +40,7 @@ def crop_array(req: AngleRequest) -> np.ndarray:
         hint = (
             " (send input='binary' for a mask)"
             if req.input == "rgb"
-            else " (a mask from grasp_bus.crops.binarize; send input='rgb' for a colour crop)"
+            else " (a mask from grasp_robotics.crops.binarize; send input='rgb' for a colour crop)"
         )
         raise _bad(
             f"the {req.input} model takes {' or '.join(allowed)} crops, got {img.encoding}{hint}"
@@ -50,9 +51,9 @@ def crop_array(req: AngleRequest) -> np.ndarray:
     if abs(w - h) > max(1, 0.05 * max(w, h)):
         raise _bad(
             f"crop {w}x{h} is not square: resizing it would change the angle "
-            "(make it with grasp_bus.crops.square_crop)"
+            "(make it with grasp_robotics.crops.square_crop)"
         )
-    arr = img.to_array()
+    arr = image_to_array(img)
     if arr.shape[:2] != (h, w):
         raise _bad(
             f"image says {w}x{h} but its {img.encoding} data decodes to "

@@ -14,7 +14,7 @@ from grasp_angle.model import (
     save_checkpoint,
 )
 from grasp_angle.presets import predict, to_input
-from grasp_bus.crops import angle_error_deg
+from grasp_robotics.crops import angle_error_deg
 
 
 def test_roundtrip_keeps_predictions(make_ckpt):

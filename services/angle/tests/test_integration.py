@@ -6,7 +6,6 @@ import pytest
 from grasp_angle.bench import synthetic_crop
 from grasp_bus import keys
 from grasp_bus.client import call, call_retry
-from grasp_bus.crops import binarize
 from grasp_bus.errors import BusError, ErrorCode
 from grasp_bus.messages import (
     AngleReply,
@@ -17,6 +16,7 @@ from grasp_bus.messages import (
     encode,
 )
 from grasp_bus.testing import start_service
+from grasp_robotics.crops import binarize
 
 
 @pytest.fixture(scope="module")

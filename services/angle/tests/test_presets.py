@@ -14,7 +14,7 @@ from grasp_angle.presets import (
     resize_crop,
     rotate_crop,
 )
-from grasp_bus.crops import angle_error_deg
+from grasp_robotics.crops import angle_error_deg
 
 ANGLES = [0.0, 12.0, 37.5, 45.0, 80.0, 101.0, 135.0, 163.0, 178.0]
 

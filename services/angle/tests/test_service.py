@@ -6,9 +6,9 @@ import pytest
 from grasp_angle.bench import synthetic_crop
 from grasp_angle.model import load_checkpoint
 from grasp_angle.service import AngleEstimator
-from grasp_bus.crops import binarize
 from grasp_bus.errors import BusError, ErrorCode
 from grasp_bus.messages import AngleRequest, Image, ReloadRequest
+from grasp_robotics.crops import binarize
 
 
 @pytest.fixture

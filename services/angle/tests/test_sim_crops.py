@@ -10,7 +10,7 @@ os.environ.setdefault("MUJOCO_GL", "egl")
 import numpy as np  # noqa: E402
 
 from grasp_angle.evaluate import eval_crops, run_kind  # noqa: E402
-from grasp_bus.crops import angle_error_deg  # noqa: E402
+from grasp_robotics.crops import angle_error_deg  # noqa: E402
 
 
 def test_shipped_models_on_fresh_sim_crops():

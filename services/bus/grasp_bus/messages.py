@@ -121,7 +121,10 @@ def jpeg_size(data: bytes) -> tuple[int, int]:
 
 
 class Image(Message, kw_only=True, forbid_unknown_fields=True):
-    """A raw image: row-major bytes, ``rgb8`` (HxWx3), ``mono8`` (HxW) or ``jpeg``."""
+    """A raw image: row-major bytes, ``rgb8`` (HxWx3), ``mono8`` (HxW) or ``jpeg``.
+
+    Decode with grasp_robotics.images.image_to_array (the contract holds no OpenCV).
+    """
 
     width: int
     height: int
@@ -148,24 +151,6 @@ class Image(Message, kw_only=True, forbid_unknown_fields=True):
                 f"{self.encoding} image {self.width}x{self.height} needs {expected} bytes, "
                 f"got {len(self.data)}"
             )
-
-    def to_array(self) -> np.ndarray:
-        """Decode to a uint8 array (H, W, 3) or (H, W)."""
-        self.validate()
-        if self.encoding == "jpeg":
-            import cv2
-
-            try:
-                arr = cv2.imdecode(np.frombuffer(self.data, np.uint8), cv2.IMREAD_COLOR)
-            except cv2.error as err:
-                raise _bad(f"JPEG data does not decode: {str(err).strip()[:200]}") from None
-            if arr is None:
-                raise _bad("JPEG data does not decode")
-            return cv2.cvtColor(arr, cv2.COLOR_BGR2RGB)
-        shape = (
-            (self.height, self.width, 3) if self.encoding == "rgb8" else (self.height, self.width)
-        )
-        return np.frombuffer(self.data, np.uint8).reshape(shape)
 
     @classmethod
     def from_array(cls, arr: np.ndarray, stamp: float = 0.0) -> Image:
@@ -231,7 +216,7 @@ class JointInfo(Message, kw_only=True, forbid_unknown_fields=True):
 
 
 class ScaraGeometry(Message, kw_only=True, forbid_unknown_fields=True):
-    """The arm's kinematics, measured at q = 0 (grasp_bus.kinematics states the conventions).
+    """The arm's kinematics, measured at q = 0 (grasp_robotics.kinematics states the conventions).
 
     x = bx + l1 cos(q1) + l2 cos(q1 + q2), tcp_z = tcp_z0 + lift_sign * lift,
     tool_yaw = shoulder + elbow + wrist + yaw_offset; elbow "right": elbow >= 0.
@@ -594,7 +579,7 @@ class DetectReply(Message, kw_only=True, forbid_unknown_fields=True):
 
 
 class AngleRequest(Message, kw_only=True, forbid_unknown_fields=True):
-    """A crop of the parallelepiped (square, as grasp_bus.crops makes it)."""
+    """A crop of the parallelepiped (square, as grasp_robotics.crops makes it)."""
 
     image: Image
     input: str = "rgb"

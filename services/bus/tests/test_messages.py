@@ -36,7 +36,7 @@ def test_round_trip_keeps_every_field():
     img = Image.from_array(np.arange(12, dtype=np.uint8).reshape(2, 2, 3), stamp=1.5)
     back = decode(encode(DetectRequest(image=img, seq=7)), DetectRequest)
     assert back.seq == 7 and back.image.stamp == 1.5
-    assert np.array_equal(back.image.to_array(), img.to_array())
+    assert back.image == img and back.image.data == np.arange(12, dtype=np.uint8).tobytes()
 
 
 def test_unknown_field_is_rejected_with_its_name():
@@ -114,7 +114,8 @@ def test_reset_request_bounds():
 def test_robot_description_is_typed_and_checked():
     from pathlib import Path
 
-    raw = (Path(__file__).parent / "data" / "scara_description.json").read_bytes()
+    fixture = Path(__file__).parents[2] / "robotics" / "tests" / "data" / "scara_description.json"
+    raw = fixture.read_bytes()
     desc = msgspec.json.decode(raw, type=RobotDescription)
     back = decode(encode(desc), RobotDescription)
     assert back == desc and back.mounted.name == back.gripper

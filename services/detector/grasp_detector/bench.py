@@ -29,6 +29,7 @@ from grasp_bus.launch import Proc, start_router, start_service
 from grasp_bus.messages import CaptureRequest, DetectReply, DetectRequest, Frame, decode, encode
 from grasp_bus.report import print_report
 from grasp_detector.detect import add_verifier_arg
+from grasp_robotics.images import image_to_array
 
 
 def _router_up(endpoint: str) -> bool:
@@ -206,7 +207,7 @@ def main(argv: list[str] | None = None) -> int:
                     frames.append(call_retry(s, keys.SIM_CAPTURE, CaptureRequest(), Frame))
                 started.pop()[1].stop()
                 names.append("sim (captured frames, then stopped)")
-            images = [f.image.to_array().copy() for f in frames]
+            images = [image_to_array(f.image).copy() for f in frames]
             out["in_process"] = in_process(
                 args.model, args.weights, images, args.iterations, args.verifier
             )

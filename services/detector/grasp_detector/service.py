@@ -31,6 +31,7 @@ from grasp_bus.messages import DetectReply, DetectRequest, Frame, Image, decode,
 from grasp_bus.presence import Presence
 from grasp_bus.server import Handler, Service
 from grasp_detector.detect import Detector
+from grasp_robotics.images import image_to_array
 
 log = logging.getLogger("grasp-detector")
 
@@ -51,7 +52,7 @@ def image_array(image: Image, size: int = IMAGE_SIZE) -> np.ndarray:
             ErrorCode.BAD_REQUEST,
             f"the detector takes {size}x{size} rgb8 images, got {image.width}x{image.height}",
         )
-    arr = image.to_array()  # checks the byte count; decodes JPEG (BAD_REQUEST if it can't)
+    arr = image_to_array(image)  # checks the byte count; decodes JPEG (BAD_REQUEST if it can't)
     if arr.ndim != 3 or arr.shape != (size, size, 3):
         h, w = arr.shape[:2]
         raise BusError(

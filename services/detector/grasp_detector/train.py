@@ -347,7 +347,9 @@ def finish(run: Run, epoch: int, val_metrics: dict) -> dict:
     if args.export:
         args.export.parent.mkdir(parents=True, exist_ok=True)
         shutil.copyfile(args.out / "final.pt", args.export)
-        shutil.copyfile(args.out / "MODEL_CARD.md", args.export.parent / "MODEL_CARD.md")
+        # the package's MODEL_CARD.md is written by hand (figures, evaluation, history): the
+        # generated card goes beside it, never over it
+        shutil.copyfile(args.out / "MODEL_CARD.md", args.export.parent / "MODEL_CARD.generated.md")
     summary = {k: card[k] for k in ("model_id", "epochs_run", "steps", "train_minutes", "val")}
     summary["checkpoint"] = str(args.export or args.out / "final.pt")
     return summary

@@ -26,7 +26,8 @@ def test_train_command_makes_detector_and_verifier(tmp_path, capsys):
     summary = json.loads(capsys.readouterr().out.strip().splitlines()[-1])
     assert summary["verifier"]["model_id"].startswith("verifier-")
     assert export.is_file() and (export.parent / "verifier.pt").is_file()
-    assert (export.parent / "MODEL_CARD.md").is_file()
+    assert (export.parent / "MODEL_CARD.generated.md").is_file()
+    assert not (export.parent / "MODEL_CARD.md").exists()  # the hand-written card is kept
     det = make_detector("faster-rcnn", export, verifier=export.parent / "verifier.pt")
     assert det.model_id == f"{summary['model_id']}+{summary['verifier']['model_id']}"
     import numpy as np

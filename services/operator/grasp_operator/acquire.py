@@ -3,7 +3,7 @@
 ``retrain`` then trains the angle network on it and hot-reloads the angle service.
 
 Each sample is a fresh seeded scene seen from the observation pose: the detector's box of the
-parallelepiped is cropped by grasp_bus.crops (exactly as the planner crops it for the angle
+parallelepiped is cropped by grasp_robotics.crops (exactly as the planner crops it for the angle
 service) and labelled with the true angle from the sim (grasp/sim/v2/truth). The folder has
 the layout of ``python -m grasp_sim.dataset angle`` (rgb/, binary/, labels.json), so the same
 training command reads either.
@@ -26,7 +26,6 @@ import zenoh
 
 from grasp_bus import keys
 from grasp_bus.client import alive_instances, call, call_retry
-from grasp_bus.crops import binarize, image_angle_deg, square_crop
 from grasp_bus.errors import BusError, ErrorCode
 from grasp_bus.messages import (
     CaptureRequest,
@@ -39,6 +38,8 @@ from grasp_bus.messages import (
     SceneReply,
     TruthReply,
 )
+from grasp_robotics.crops import binarize, image_angle_deg, square_crop
+from grasp_robotics.images import image_to_array
 
 
 def acquire(session: zenoh.Session, args: argparse.Namespace) -> dict:
@@ -82,7 +83,7 @@ def acquire(session: zenoh.Session, args: argparse.Namespace) -> dict:
         obj = next(o for o in truth.objects if o.name == "parallelepiped")
         rot = np.asarray(frame.camera.rotation).reshape(3, 3)
         angle = image_angle_deg(np.array([math.cos(obj.yaw), math.sin(obj.yaw), 0.0]), rot)
-        crop = square_crop(frame.image.to_array(), box)
+        crop = square_crop(image_to_array(frame.image), box)
         i = len(rows)
         name = f"{i:05d}.png"
         cv2.imwrite(str(out / "rgb" / name), cv2.cvtColor(crop, cv2.COLOR_RGB2BGR))

@@ -20,7 +20,6 @@ from grasp_bus import keys
 from grasp_bus.client import alive_instances, call_retry
 from grasp_bus.config import DEFAULT_ENDPOINT, make_config
 from grasp_bus.errors import BusError
-from grasp_bus.grasping import SUCCESS_RISE
 from grasp_bus.messages import (
     GRIPPER_NAMES,
     OBJECT_NAMES,
@@ -31,6 +30,7 @@ from grasp_bus.messages import (
     SceneReply,
     TruthReply,
 )
+from grasp_robotics.grasping import SUCCESS_RISE
 
 OBJECTS = OBJECT_NAMES
 GRIPPERS = GRIPPER_NAMES

@@ -18,7 +18,6 @@ import zenoh
 from grasp_bus import keys
 from grasp_bus.client import alive_instances, call, call_retry
 from grasp_bus.config import add_zenoh_args, config_from_args
-from grasp_bus.crops import square_crop
 from grasp_bus.errors import BusError, ErrorCode
 from grasp_bus.messages import (
     GRIPPER_NAMES,
@@ -37,6 +36,8 @@ from grasp_bus.messages import (
     SceneReply,
 )
 from grasp_bus.presence import declare_client_token
+from grasp_robotics.crops import square_crop
+from grasp_robotics.images import image_to_array
 
 EXIT_OK, EXIT_FAILED, EXIT_USAGE, EXIT_NO_BUS = 0, 1, 2, 3
 
@@ -113,7 +114,7 @@ def cmd_snapshot(session: zenoh.Session, args: argparse.Namespace) -> dict:
     from grasp_operator.draw import annotate
 
     frame = call_retry(session, keys.SIM_CAPTURE, CaptureRequest(), Frame, timeout=args.timeout)
-    rgb = frame.image.to_array()
+    rgb = image_to_array(frame.image)
     dets, angle, notes = [], None, []
     try:
         rep = call_retry(

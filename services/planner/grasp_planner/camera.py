@@ -41,7 +41,7 @@ def world_to_pixel(cam: CameraModel, p: np.ndarray) -> tuple[float, float]:
 def image_angle_to_yaw(cam: CameraModel, angle_deg: float) -> float:
     """World yaw (rad) of a horizontal axis seen at ``angle_deg`` in the image.
 
-    Image angles run from image +x towards image up (grasp_bus.crops.image_angle_deg).
+    Image angles run from image +x towards image up (grasp_robotics.crops.image_angle_deg).
     """
     r = _rotation(cam)
     a = math.radians(angle_deg)

@@ -11,10 +11,10 @@ import math
 import numpy as np
 
 from grasp_bus.errors import BusError, ErrorCode
-from grasp_bus.grasping import APPROACH_Z, LIFT, grasp_height, grasp_yaw, lift_for_height
-from grasp_bus.kinematics import Scara
 from grasp_bus.messages import CameraModel, Detection, RobotDescription
 from grasp_planner.camera import image_angle_to_yaw, pixel_to_plane
+from grasp_robotics.grasping import APPROACH_Z, LIFT, grasp_height, grasp_yaw, lift_for_height
+from grasp_robotics.kinematics import Scara
 
 REFINE_Z = 0.26  # TCP height of the second look, camera straight above the object
 MIN_SCORE = 0.5

@@ -23,9 +23,7 @@ import zenoh
 from grasp_bus import keys
 from grasp_bus.client import STATS as client_stats
 from grasp_bus.client import call, call_retry
-from grasp_bus.crops import square_crop
 from grasp_bus.errors import BusError, ErrorCode
-from grasp_bus.kinematics import Scara
 from grasp_bus.messages import (
     AngleReply,
     AngleRequest,
@@ -65,6 +63,9 @@ from grasp_planner.decisions import (
     world_yaw,
 )
 from grasp_planner.trajectory import Limits, Plan, hold, plan
+from grasp_robotics.crops import square_crop
+from grasp_robotics.images import image_to_array
+from grasp_robotics.kinematics import Scara
 
 log = logging.getLogger("grasp-planner")
 
@@ -173,7 +174,7 @@ class Picker:
         )
 
     def _angle(self, frame: Frame, box: list[float]) -> AngleReply:
-        crop = square_crop(frame.image.to_array(), box)
+        crop = square_crop(image_to_array(frame.image), box)
         return call_retry(
             self.session,
             keys.ANGLE_ESTIMATE,

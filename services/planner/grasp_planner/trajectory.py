@@ -11,7 +11,7 @@ from dataclasses import dataclass
 import numpy as np
 from ruckig import InputParameter, Result, Ruckig, Trajectory
 
-from grasp_bus.kinematics import Scara
+from grasp_robotics.kinematics import Scara
 
 
 @dataclass(frozen=True)

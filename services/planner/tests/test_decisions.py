@@ -6,8 +6,6 @@ import numpy as np
 import pytest
 
 from grasp_bus.errors import BusError, ErrorCode
-from grasp_bus.grasping import APPROACH_Z, LIFT, grasp_height
-from grasp_bus.kinematics import Scara
 from grasp_bus.messages import CameraModel, Detection
 from grasp_planner.decisions import (
     above_pose,
@@ -16,6 +14,8 @@ from grasp_planner.decisions import (
     grasp_and_lift,
     look_pose,
 )
+from grasp_robotics.grasping import APPROACH_Z, LIFT, grasp_height
+from grasp_robotics.kinematics import Scara
 
 
 @pytest.fixture(scope="module")

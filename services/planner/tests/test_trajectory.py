@@ -5,13 +5,15 @@ import msgspec
 import numpy as np
 import pytest
 
-from grasp_bus.kinematics import Scara
 from grasp_bus.messages import RobotDescription
 from grasp_planner.camera import image_angle_to_yaw, pixel_to_plane, world_to_pixel
 from grasp_planner.trajectory import Limits, PlanningError, hold, plan
+from grasp_robotics.kinematics import Scara
 
 DESC = msgspec.json.decode(
-    (Path(__file__).parents[2] / "bus" / "tests" / "data" / "scara_description.json").read_bytes(),
+    (
+        Path(__file__).parents[2] / "robotics" / "tests" / "data" / "scara_description.json"
+    ).read_bytes(),
     type=RobotDescription,
 )
 

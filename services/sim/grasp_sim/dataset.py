@@ -3,7 +3,7 @@
 detection: RGB 224x224 frames from the gripper camera with COCO boxes taken from the
 segmentation render (an occluded object gets its visible box); the last ``--test`` images
 are held out (train.json / test.json).
-angle: square 50x50 crops of the parallelepiped, RGB and binary, made by grasp_bus.crops
+angle: square 50x50 crops of the parallelepiped, RGB and binary, made by grasp_robotics.crops
 (the code the live system uses), labelled with its angle in [0, 180) in the image frame.
 
     python -m grasp_sim.dataset detection --n 2195 --test 200 --seed 0 --out data/det
@@ -23,8 +23,8 @@ import cv2
 import numpy as np
 from tqdm import tqdm
 
-from grasp_bus.crops import binarize, image_angle_deg, square_crop
-from grasp_bus.kinematics import Scara
+from grasp_robotics.crops import binarize, image_angle_deg, square_crop
+from grasp_robotics.kinematics import Scara
 from grasp_sim.render import FrameRenderer, mask_box, object_masks
 from grasp_sim.scene import SceneSpec
 from grasp_sim.world import MAX_DISTRACTORS, OBJECT_CLASSES, World

@@ -2,7 +2,7 @@
 
 ``analyse()`` gives the typed grasp_bus.messages.RobotDescription that ``World.description()``
 returns and ``grasp/sim/<version>/robot`` carries, for one gripper model (kinematics, joint
-limits, camera mount, gripper, objects); grasp_bus.kinematics.Scara is built from it.
+limits, camera mount, gripper, objects); grasp_robotics.kinematics.Scara is built from it.
 """
 
 from __future__ import annotations
@@ -15,7 +15,6 @@ import msgspec
 import mujoco
 import numpy as np
 
-from grasp_bus.kinematics import Scara
 from grasp_bus.messages import (
     CameraMount,
     GripperInfo,
@@ -24,6 +23,7 @@ from grasp_bus.messages import (
     RobotDescription,
     ScaraGeometry,
 )
+from grasp_robotics.kinematics import Scara
 from grasp_sim.catalogue import (
     ARM_JOINTS,
     CAMERA,

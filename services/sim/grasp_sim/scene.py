@@ -16,7 +16,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from grasp_bus.kinematics import Scara
+from grasp_robotics.kinematics import Scara
 from grasp_sim.catalogue import (
     DISTRACTORS,
     GRIPPERS,

@@ -16,7 +16,7 @@ import time
 
 import numpy as np
 
-from grasp_bus.grasping import (
+from grasp_robotics.grasping import (
     APPROACH_Z,
     HOLD_S,
     LIFT,
@@ -25,7 +25,7 @@ from grasp_bus.grasping import (
     grasp_yaw,
     lift_for_height,
 )
-from grasp_bus.kinematics import Scara, min_jerk
+from grasp_robotics.kinematics import Scara, min_jerk
 from grasp_sim.world import GRIPPERS, OBJECT_CLASSES, World
 
 log = logging.getLogger(__name__)

@@ -22,8 +22,8 @@ from dataclasses import dataclass
 import mujoco
 import numpy as np
 
-from grasp_bus.kinematics import Scara, wrap_angle
 from grasp_bus.messages import RobotDescription
+from grasp_robotics.kinematics import Scara, wrap_angle
 from grasp_sim import description as _description
 from grasp_sim.apply import apply_scene
 from grasp_sim.catalogue import (

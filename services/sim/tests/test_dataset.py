@@ -7,7 +7,7 @@ import pytest
 
 os.environ.setdefault("MUJOCO_GL", "egl")
 
-from grasp_bus.crops import angle_error_deg, binarize, image_angle_deg, square_crop  # noqa: E402
+from grasp_robotics.crops import angle_error_deg, binarize, image_angle_deg, square_crop  # noqa: E402
 from grasp_sim.dataset import make_angle, make_detection, scene_seed  # noqa: E402
 
 

@@ -11,7 +11,7 @@ import mujoco
 import numpy as np
 import pytest
 
-from grasp_bus.kinematics import Scara
+from grasp_robotics.kinematics import Scara
 from grasp_sim.world import (
     ARM_JOINTS,
     CAMERA,
@@ -22,7 +22,9 @@ from grasp_sim.world import (
     min_distance,
 )
 
-FIXTURE = Path(__file__).resolve().parents[2] / "bus" / "tests" / "data" / "scara_description.json"
+FIXTURE = (
+    Path(__file__).resolve().parents[2] / "robotics" / "tests" / "data" / "scara_description.json"
+)
 
 
 @pytest.fixture(scope="module")
@@ -176,13 +178,13 @@ def test_gripper_open_close(world: World) -> None:
 
 
 def test_description_fixture_up_to_date(world: World) -> None:
-    """services/bus/tests/data/scara_description.json must equal World().description()."""
+    """services/robotics/tests/data/scara_description.json must equal World().description()."""
     world.reset(0, "two")
     current = world.description()
     current.validate()
     assert msgspec.to_builtins(current) == json.loads(FIXTURE.read_text()), (
         'regenerate: python -c "import msgspec; from grasp_sim.world import World; '
-        "open('services/bus/tests/data/scara_description.json', 'wb').write(msgspec.json.format("
+        "open('services/robotics/tests/data/scara_description.json', 'wb').write(msgspec.json.format("
         "msgspec.json.encode(World().description()), indent=2) + b'\\n')\""
     )
     for g in GRIPPERS:

@@ -13,8 +13,8 @@ import msgspec
 import numpy as np
 import pytest
 
-from grasp_bus.kinematics import Scara, min_jerk, wrap_angle
 from grasp_bus.messages import RobotDescription
+from grasp_robotics.kinematics import Scara, min_jerk, wrap_angle
 
 FIXTURE = Path(__file__).parent / "data" / "scara_description.json"
 
