@@ -1,4 +1,7 @@
-"""Crops of detected objects, made one way everywhere (dataset, angle service, planner).
+"""The angle network's crops, made one way wherever it is fed (angle dataset, planner, acquire).
+
+The detector's crop verifier cuts crops of its own (32x32, 1.3x the box, black beyond the
+frame: grasp_detector.verifier); this module is only for the angle network.
 
 The paper pads the detection box to a square and resizes it to 50x50, RGB and binary; the
 angle network only ever sees crops made by this code, so training and serving agree.

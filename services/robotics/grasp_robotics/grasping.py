@@ -1,6 +1,8 @@
 """How each object is grasped, from the robot description alone.
 
-Shared by the sim's self-check (ground truth) and the planner (vision): one strategy.
+The grasp geometry (heights, lift, tool yaw) that the sim's self-check (ground truth) and the
+planner (vision) both use. Only the geometry is shared: their moves, settle loops and hold
+times are their own.
 
 Heights come from the finger length and the table, not from the object alone (fingers that
 reach below the table top collide with it and the grasp fails).
