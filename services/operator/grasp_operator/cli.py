@@ -16,7 +16,7 @@ import time
 import zenoh
 
 from grasp_bus import keys
-from grasp_bus.client import alive_instances, call, call_retry
+from grasp_bus.client import call_retry
 from grasp_bus.config import add_zenoh_args, config_from_args
 from grasp_bus.errors import BusError, ErrorCode
 from grasp_bus.messages import (
@@ -30,12 +30,12 @@ from grasp_bus.messages import (
     Frame,
     GraspRequest,
     GraspResult,
-    HealthReply,
     Image,
     ResetRequest,
     SceneReply,
 )
 from grasp_bus.presence import declare_client_token
+from grasp_operator.status import StatusFailed, UsageError, cmd_status, print_status
 from grasp_robotics.crops import square_crop
 from grasp_robotics.images import image_to_array
 
@@ -44,55 +44,6 @@ EXIT_OK, EXIT_FAILED, EXIT_USAGE, EXIT_NO_BUS = 0, 1, 2, 3
 
 def _exit_code(err: BusError) -> int:
     return EXIT_NO_BUS if err.code in (ErrorCode.TIMEOUT, ErrorCode.NO_REPLY) else EXIT_FAILED
-
-
-def _instance_health(session: zenoh.Session, svc: str, inst: str, timeout: float) -> dict:
-    try:
-        h = call(
-            session, keys.instance_key(svc, inst, keys.HEALTH), None, HealthReply, timeout=timeout
-        )
-    except BusError as err:
-        return {"id": inst, "state": "hung", "error": err.message}
-    return {"id": inst, "state": "alive", "pid": h.pid, "uptime_s": h.uptime_s}
-
-
-def cmd_status(session: zenoh.Session, args: argparse.Namespace) -> dict:
-    """Each service alive (answers health), hung (token, no answer) or absent (no token)."""
-    need = [n for n in args.need.split(",") if n] if args.need else list(keys.NEEDED)
-    unknown = sorted(set(need) - set(keys.SERVICES) - {"router"})
-    if unknown:
-        raise UsageError(f"--need: unknown services {', '.join(unknown)}")
-    wait = min(args.timeout, args.health_timeout)
-    out: dict = {}
-    for svc in ("router", *[s for s in keys.SERVICES if s != "operator"]):
-        insts = [keys.instance_of(k) for k in alive_instances(session, svc, timeout=wait)]
-        rows = [_instance_health(session, svc, i, wait) for i in insts]
-        if not rows:
-            state = "absent"
-        elif all(r["state"] == "alive" for r in rows):
-            state = "alive"
-        else:
-            state = "hung"
-        out[svc] = {"state": state, "alive": state == "alive", "instances": rows}
-    if out["router"]["state"] == "absent":  # zenohd answers no health: reachable is all we know
-        out["router"]["state"] = "reachable"
-    bad = [f"grasp-{s} is {out[s]['state']}" for s in need if out[s]["state"] != "alive"]
-    out["ok"] = not bad
-    if bad:
-        raise StatusFailed(out, "; ".join(bad))
-    return out
-
-
-class StatusFailed(Exception):
-    """A needed service is not healthy (exit code 1, with the whole table)."""
-
-    def __init__(self, result: dict, message: str) -> None:
-        super().__init__(message)
-        self.result = result
-
-
-class UsageError(Exception):
-    """A flag value the parser could not check (exit code 2)."""
 
 
 def cmd_reset(session: zenoh.Session, args: argparse.Namespace) -> dict:
@@ -410,7 +361,7 @@ def _main(argv: list[str] | None) -> int:
         if args.json:
             print(json.dumps({**err.result, "ok": False}))
         else:
-            _print_status(err.result)
+            print_status(err.result)
         print(f"grasp status: {err}", file=sys.stderr)
         return EXIT_FAILED
     except PickFailed as err:
@@ -435,7 +386,7 @@ def _main(argv: list[str] | None) -> int:
     if args.json:
         print(json.dumps({"ok": True, **result}))
     elif args.cmd == "status":
-        _print_status(result)
+        print_status(result)
     elif args.cmd != "pick":  # pick printed its stages already
         for k, v in result.items():
             print(f"{k}: {v}")
@@ -445,17 +396,6 @@ def _main(argv: list[str] | None) -> int:
             f"in {result['cycle_s']:.2f} s"
         )
     return EXIT_OK
-
-
-def _print_status(result: dict) -> None:
-    for svc, v in result.items():
-        if not isinstance(v, dict):
-            continue
-        rows = ", ".join(
-            f"{r['id']} {r['state']}" + (f" (pid {r['pid']})" if "pid" in r else "")
-            for r in v["instances"]
-        )
-        print(f"{svc:<9} {v['state']:<9} {rows}")
 
 
 if __name__ == "__main__":

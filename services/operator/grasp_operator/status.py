@@ -1,0 +1,73 @@
+"""``grasp status``: each service alive (answers health), hung (token, no answer) or absent."""
+
+from __future__ import annotations
+
+import argparse
+
+import zenoh
+
+from grasp_bus import keys
+from grasp_bus.client import alive_instances, call
+from grasp_bus.errors import BusError
+from grasp_bus.messages import HealthReply
+
+
+def _instance_health(session: zenoh.Session, svc: str, inst: str, timeout: float) -> dict:
+    try:
+        h = call(
+            session, keys.instance_key(svc, inst, keys.HEALTH), None, HealthReply, timeout=timeout
+        )
+    except BusError as err:
+        return {"id": inst, "state": "hung", "error": err.message}
+    return {"id": inst, "state": "alive", "pid": h.pid, "uptime_s": h.uptime_s}
+
+
+def cmd_status(session: zenoh.Session, args: argparse.Namespace) -> dict:
+    """Each service alive (answers health), hung (token, no answer) or absent (no token)."""
+    need = [n for n in args.need.split(",") if n] if args.need else list(keys.NEEDED)
+    unknown = sorted(set(need) - set(keys.SERVICES) - {"router"})
+    if unknown:
+        raise UsageError(f"--need: unknown services {', '.join(unknown)}")
+    wait = min(args.timeout, args.health_timeout)
+    out: dict = {}
+    for svc in ("router", *[s for s in keys.SERVICES if s != "operator"]):
+        insts = [keys.instance_of(k) for k in alive_instances(session, svc, timeout=wait)]
+        rows = [_instance_health(session, svc, i, wait) for i in insts]
+        if not rows:
+            state = "absent"
+        elif all(r["state"] == "alive" for r in rows):
+            state = "alive"
+        else:
+            state = "hung"
+        out[svc] = {"state": state, "alive": state == "alive", "instances": rows}
+    if out["router"]["state"] == "absent":  # zenohd answers no health: reachable is all we know
+        out["router"]["state"] = "reachable"
+    bad = [f"grasp-{s} is {out[s]['state']}" for s in need if out[s]["state"] != "alive"]
+    out["ok"] = not bad
+    if bad:
+        raise StatusFailed(out, "; ".join(bad))
+    return out
+
+
+class StatusFailed(Exception):
+    """A needed service is not healthy (exit code 1, with the whole table)."""
+
+    def __init__(self, result: dict, message: str) -> None:
+        super().__init__(message)
+        self.result = result
+
+
+class UsageError(Exception):
+    """A flag value the parser could not check (exit code 2)."""
+
+
+def print_status(result: dict) -> None:
+    """The status table as text, a service a line."""
+    for svc, v in result.items():
+        if not isinstance(v, dict):
+            continue
+        rows = ", ".join(
+            f"{r['id']} {r['state']}" + (f" (pid {r['pid']})" if "pid" in r else "")
+            for r in v["instances"]
+        )
+        print(f"{svc:<9} {v['state']:<9} {rows}")
