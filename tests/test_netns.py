@@ -211,30 +211,41 @@ class NetStack:
         res["wall_s"] = time.monotonic() - t0
         return res
 
-    def cut_during(self, stage, cli) -> dict:
-        """Cut the link when the pick's ``stage`` starts; restore it CUT_S later.
+    def cut_during(self, stage, cli, delay=0.0) -> dict:
+        """Cut the link ``delay`` s after the pick's ``stage`` starts; restore it CUT_S later.
 
-        Returns the times (monotonic) of the cut, the restore and the CLI's return.
+        ``delay`` 0 cuts on Zenoh's thread as the start arrives (before the stage's first
+        call goes out); a delay lets the stage's motion reach the sim first, so the cut lands
+        mid-motion. Returns the times (monotonic) of the cut, the restore and the CLI's return.
         """
-        cut = threading.Event()
+        cut, started = threading.Event(), threading.Event()
         t: dict = {}
+
+        def do_cut():
+            try:
+                self.link.cut()
+            except Exception as err:
+                t["error"] = err
+            t["cut"] = time.monotonic()
+            cut.set()
 
         def on(sample):
             p = decode(sample.payload.to_bytes(), PickProgress)
-            if p.stage == stage and p.event == "start" and not cut.is_set():
-                try:
-                    self.link.cut()  # here, on Zenoh's thread: the cut lands within ms
-                except Exception as err:
-                    t["error"] = err
-                t["cut"] = time.monotonic()
-                cut.set()
+            if p.stage == stage and p.event == "start" and not started.is_set():
+                started.set()
+                if delay <= 0:
+                    do_cut()  # here, on Zenoh's thread: the cut lands within ms
 
         sub = self.session.declare_subscriber(keys.PLANNER_PROGRESS, on)
         try:
             deadline = time.monotonic() + 60
-            while not cut.wait(0.05):
+            while not started.wait(0.05):
                 assert cli.poll() is None, f"the pick ended before {stage}: {cli.communicate()}"
                 assert time.monotonic() < deadline, f"the pick never reached the {stage} stage"
+            if delay > 0:
+                time.sleep(delay)
+                do_cut()
+            cut.wait(5)
         finally:
             sub.undeclare()
         if "error" in t:
