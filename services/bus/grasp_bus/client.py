@@ -93,9 +93,9 @@ def _query(
         timeout=timeout,
         consolidation=zenoh.ConsolidationMode.NONE,
         cancellation_token=cancel,
-        # never BLOCK: a router pushing a blocking message into a cut-off peer's full queue
-        # stalls every link it routes for (seen: a cut detector link froze the planner's)
-        congestion_control=zenoh.CongestionControl.DROP,
+        # BLOCK (zenoh's default for queries): a dropped query would leave its caller waiting
+        # for the whole timeout. A peer whose queue stays full is cut off after 1 s instead
+        # (grasp_bus.config), so a blocked router never stalls the others for long.
     )
     presence = presence_of(session) if token else None
     deadline = time.monotonic() + timeout

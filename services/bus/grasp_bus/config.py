@@ -8,9 +8,9 @@ Two defaults are about failure: a 3 s link lease (zenoh's is 10 s), so a frozen 
 process is dropped, its token withdrawn and its pending queries ended within about 3 s; and
 an rx ``max_message_size`` per process from grasp_bus.limits, so an oversized message is
 refused before it is assembled in memory (shared memory off: on one host it would carry
-payloads past that limit). Queries and replies use DROP congestion control and a link
-whose queue stays full of blocking messages for 1 s is closed: a cut-off peer must never
-stall the router for everyone else.
+payloads past that limit). A link whose queue stays full of blocking messages (queries,
+declarations) for 1 s is closed (zenoh: 5 s): a cut-off peer must never stall the router
+for everyone else for long.
 """
 
 from __future__ import annotations
