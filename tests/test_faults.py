@@ -16,6 +16,7 @@ import time
 import numpy as np
 import pytest
 import zenoh
+from stacks import LocalStack
 
 from grasp_bus import keys
 from grasp_bus.client import call, call_retry
@@ -196,56 +197,9 @@ def test_router_killed_mid_motion_stops_the_arm_and_the_sim_rejoins(rt_sim, tmp_
 # --- whole picks ------------------------------------------------------------------------------
 
 
-class PickStack:
-    """Router, real-time sim, classic detector(s), angle and planner: each stopped by pid."""
-
-    def __init__(self, tmp, detectors=1):
-        self.tmp = str(tmp)
-        self.endpoint, self.router = start_router(os.path.join(self.tmp, "router.log"))
-        self.sim = start_service(
-            "grasp_sim.main", self.endpoint, "sim", ["--rate", "5", "--pace", "realtime"], self.tmp
-        )
-        self.detectors = [self.start_detector() for _ in range(detectors)]
-        self.angle = start_service("grasp_angle.main", self.endpoint, "angle", [], self.tmp)
-        self.planner = start_service("grasp_planner.main", self.endpoint, "planner", [], self.tmp)
-        self.session = zenoh.open(make_config(connect=[self.endpoint], connect_timeout=10))
-        deadline = time.monotonic() + 60  # start_service returns once *an* instance is up
-        while len(list(self.session.liveliness().get(keys.alive("detector"), timeout=1))) < len(
-            self.detectors
-        ):
-            assert time.monotonic() < deadline, "the detector replicas did not all come up"
-            time.sleep(0.2)
-
-    def start_detector(self):
-        return start_service(
-            "grasp_detector.main", self.endpoint, "detector", ["--model", "classic"], self.tmp
-        )
-
-    def procs(self):
-        return [self.planner, self.angle, *self.detectors, self.sim, self.router]
-
-    def close(self):
-        self.session.close()
-        for p in self.procs():
-            if p.alive():
-                os.kill(p.pid, signal.SIGCONT)
-            p.stop()
-
-    def reset(self, seed):
-        call_retry(self.session, keys.SIM_RESET, ResetRequest(seed=seed), SceneReply, timeout=10)
-
-    def cli(self, *args, timeout=120):
-        return subprocess.Popen(
-            [PY, "-m", "grasp_operator", "-e", self.endpoint, "--json", *args],
-            stdout=subprocess.PIPE,
-            stderr=subprocess.PIPE,
-            text=True,
-        )
-
-
 @pytest.fixture
 def pick_stack(tmp_path):
-    s = PickStack(tmp_path)
+    s = LocalStack(tmp_path, pace="realtime", detector="classic")
     yield s
     s.close()
 
@@ -343,7 +297,7 @@ def test_status_tells_alive_hung_and_absent(pick_stack):
 
 
 def test_one_frozen_detector_replica_costs_at_most_one_retry(tmp_path):
-    s = PickStack(tmp_path, detectors=2)
+    s = LocalStack(tmp_path, pace="realtime", detector="classic", detectors=2)
     try:
         frame = capture(s.session)
 

@@ -31,8 +31,14 @@ def module_imports(path: Path) -> set[str]:
     return out
 
 
+def dotted(pkg: Path, path: Path) -> str:
+    """grasp_bus/messages/core.py -> grasp_bus.messages.core (a package's __init__: its name)."""
+    parts = [pkg.name, *path.relative_to(pkg).with_suffix("").parts]
+    return ".".join(parts[:-1] if parts[-1] == "__init__" else parts)
+
+
 def graph(pkg: Path) -> dict[str, set[str]]:
-    mods = {f"{pkg.name}.{p.stem}": p for p in pkg.glob("*.py") if p.stem != "__init__"}
+    mods = {dotted(pkg, p): p for p in pkg.rglob("*.py") if p != pkg / "__init__.py"}
     return {m: {i for i in module_imports(p) if i in mods and i != m} for m, p in mods.items()}
 
 
@@ -58,6 +64,11 @@ def find_cycle(g: dict[str, set[str]]) -> list[str] | None:
     return None
 
 
+def test_the_graph_sees_subpackages():
+    g = graph(ROOT / "services/bus/grasp_bus")
+    assert "grasp_bus.messages.core" in g["grasp_bus.messages"]
+
+
 def test_the_cycle_finder_finds_a_cycle():
     assert find_cycle({"a": {"b"}, "b": {"c"}, "c": {"a"}}) == ["a", "b", "c", "a"]
     assert find_cycle({"a": {"b"}, "b": set()}) is None
@@ -71,7 +82,7 @@ def test_no_import_circle_inside_a_package(pkg):
 @pytest.mark.parametrize("pkg", PACKAGES, ids=lambda p: p.name)
 def test_no_service_imports_another_at_module_level(pkg):
     bad = []
-    for path in pkg.glob("*.py"):
+    for path in pkg.rglob("*.py"):
         for mod in module_imports(path):
             top = mod.split(".")[0]
             if top in SERVICES and top != pkg.name:
@@ -80,8 +91,10 @@ def test_no_service_imports_another_at_module_level(pkg):
 
 
 def test_the_contract_loads_without_torch_cv2_or_mujoco():
-    mods = [f"grasp_bus.{p.stem}" for p in (ROOT / "services/bus/grasp_bus").glob("*.py")]
-    mods = [m for m in mods if not m.endswith("__init__") and m != "grasp_bus.testing"]
+    pkg = ROOT / "services/bus/grasp_bus"
+    mods = sorted(dotted(pkg, p) for p in pkg.rglob("*.py"))
+    mods = [m for m in mods if m != "grasp_bus.testing"]
+    assert "grasp_bus.messages.core" in mods
     code = (
         "import importlib, sys\n"
         f"for m in {mods!r}: importlib.import_module(m)\n"

@@ -10,87 +10,25 @@ import time
 import msgspec
 import numpy as np
 import pytest
-import zenoh
+from stacks import PICK_TIMEOUT, LocalStack
 
 from grasp_bus import keys
 from grasp_bus.client import call, call_retry
-from grasp_bus.config import make_config
 from grasp_bus.errors import BusError, ErrorCode
 from grasp_bus.messages import (
-    CaptureRequest,
-    Frame,
     GraspRequest,
     GraspResult,
     PickProgress,
-    ResetRequest,
     RobotDescription,
-    SceneReply,
-    TruthReply,
     decode,
 )
-from grasp_bus.testing import start_router, start_service
 
-PICK_TIMEOUT = 60
 DETECTOR = os.environ.get("GRASP_TEST_DETECTOR", "faster-rcnn")  # the default detector
-
-
-class Stack:
-    """A router and the five services on their own port, each process stopped by pid."""
-
-    def __init__(self, tmp, pace="fast", detector=DETECTOR):
-        self.tmp = str(tmp)
-        self.endpoint, self.router = start_router(os.path.join(self.tmp, "router.log"))
-        self.sim = start_service(
-            "grasp_sim.main", self.endpoint, "sim", ["--rate", "5", "--pace", pace], self.tmp
-        )
-        self.detector = self.start_detector(detector)
-        self.angle = start_service("grasp_angle.main", self.endpoint, "angle", [], self.tmp)
-        self.planner = start_service(
-            "grasp_planner.main", self.endpoint, "planner", ["--detect-timeout", "3"], self.tmp
-        )
-        self.session = zenoh.open(make_config(connect=[self.endpoint], connect_timeout=10))
-
-    def start_detector(self, model):
-        return start_service(
-            "grasp_detector.main", self.endpoint, "detector", ["--model", model], self.tmp
-        )
-
-    def close(self):
-        self.session.close()
-        for p in (self.planner, self.angle, self.detector, self.sim, self.router):
-            p.stop()
-
-    def reset(self, seed, gripper=None, **kw):
-        return call_retry(
-            self.session,
-            keys.SIM_RESET,
-            ResetRequest(seed=seed, gripper=gripper, **kw),
-            SceneReply,
-            timeout=10,
-        )
-
-    def pick(self, obj, **kw):
-        return call_retry(
-            self.session,
-            keys.PLANNER_GRASP,
-            GraspRequest(object=obj, **kw),
-            GraspResult,
-            timeout=PICK_TIMEOUT,
-        )
-
-    def arm_q(self):
-        return np.array(call_retry(self.session, keys.SIM_CAPTURE, CaptureRequest(), Frame).arm_q)
-
-    def lifted(self, obj):
-        desc = call_retry(self.session, keys.SIM_ROBOT, None, RobotDescription)
-        truth = call_retry(self.session, keys.SIM_TRUTH, None, TruthReply)
-        z = next(o.position[2] for o in truth.objects if o.name == obj)
-        return z - desc.object(obj).rest_z
 
 
 @pytest.fixture(scope="module")
 def stack(tmp_path_factory):
-    s = Stack(tmp_path_factory.mktemp("stack"))
+    s = LocalStack(tmp_path_factory.mktemp("stack"))
     yield s
     s.close()
 
@@ -109,7 +47,7 @@ def test_each_object_with_each_gripper(stack, obj, gripper):
     assert res.gripper == gripper and res.held == obj
     assert stack.lifted(obj) > 0.08
     names = [st.name for st in res.stages]
-    assert names[:4] == ["describe", "observe", "detect", "locate"] and "verify" in names
+    assert names[:4] == ["describe", "observe", "detect", "locate"] and names[-1] == "lift"
     assert res.models["detector"] and (obj != "parallelepiped" or res.models["angle"])
 
 
@@ -174,7 +112,7 @@ def test_detector_swapped_live_for_the_classic_one(stack):
 
 @pytest.fixture(scope="module")
 def rt_stack(tmp_path_factory):
-    s = Stack(tmp_path_factory.mktemp("rt"), pace="realtime")
+    s = LocalStack(tmp_path_factory.mktemp("rt"), pace="realtime")
     yield s
     s.close()
 

@@ -15,11 +15,13 @@ from grasp_bus.messages import (
     ExecuteReply,
     ExecuteRequest,
     Frame,
+    GripperEvent,
     GripperRequest,
     ResetRequest,
     RobotDescription,
     RobotState,
     SceneReply,
+    StateRequest,
     TruthReply,
     decode,
 )
@@ -208,3 +210,47 @@ def test_second_motion_while_busy_is_refused(sim, session, mover):
     sub.undeclare()
     assert e.value.code == ErrorCode.BUSY and "arm is executing" in e.value.message
     assert results and results[0].samples == len(req.points)
+
+
+def test_compound_motion_moves_grips_and_looks_in_one_request(sim, session, mover):
+    """One execute: a move, the gripper closed half-way and opened at the end, then a frame."""
+    call_retry(session, keys.SIM_RESET, ResetRequest(seed=7, gripper="two"), SceneReply, timeout=10)
+    st0 = call(session, keys.SIM_STATE, StateRequest(), RobotState)
+    assert st0.gripper_command == "open" and len(st0.description_hash) == 16
+    _, q1, req = _small_move(session)
+    half = len(req.points) // 2
+    req.gripper = [
+        GripperEvent(at=half, command="close"),
+        GripperEvent(at=len(req.points), command="open"),
+    ]
+    req.capture = "rgb8"
+    rep = mover.execute(req, 30)
+    assert [g.command for g in rep.gripper] == ["close", "open"]
+    assert rep.gripper[1].opening > rep.gripper[0].opening + 0.02
+    assert rep.sim_duration > len(req.points) * req.dt + 0.1  # the arm waited for the fingers
+    assert rep.frame is not None and rep.frame.image.width == 224
+    assert np.allclose(rep.frame.arm_q, q1, atol=2e-3)
+    st1 = call(session, keys.SIM_STATE, StateRequest(), RobotState)
+    assert st1.gripper_command == "open" and st1.description_hash == st0.description_hash
+    call_retry(session, keys.SIM_RESET, ResetRequest(seed=7, gripper="three"), SceneReply)
+    st2 = call(session, keys.SIM_STATE, StateRequest(), RobotState)
+    assert st2.description_hash != st0.description_hash  # another gripper, another description
+
+
+@pytest.mark.parametrize(
+    "events,capture,text",
+    [
+        ([{"at": 5, "command": "close"}, {"at": 2, "command": "open"}], None, "in order"),
+        ([{"at": 10_000, "command": "close"}], None, "within 0.."),
+        ([{"at": 0, "command": "squeeze"}], None, "not one of open, close"),
+        ([], "png", "capture encoding"),
+    ],
+)
+def test_bad_compound_motions_are_refused(sim, session, mover, events, capture, text):
+    _, _, req = _small_move(session)
+    req.gripper = [msgspec.convert(e, GripperEvent) for e in events]
+    req.capture = capture
+    with pytest.raises(BusError) as e:
+        mover.execute(req, 10)
+    assert e.value.code == ErrorCode.BAD_REQUEST and text in e.value.message
+    still_serves(session, sim)

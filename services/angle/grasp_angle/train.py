@@ -16,6 +16,7 @@ import logging
 import shutil
 import sys
 import time
+from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
@@ -90,70 +91,114 @@ def get_args_parser() -> argparse.ArgumentParser:
     return p
 
 
-def main(argv: list[str] | None = None) -> int:
-    """Train, validate every epoch, keep the best, report JSON on stdout."""
-    args = get_args_parser().parse_args(argv)
-    logging.basicConfig(level="INFO", format="%(asctime)s %(name)s %(levelname)s %(message)s")
-    torch.set_num_threads(args.threads)
-    torch.manual_seed(args.seed)
-    rng = np.random.default_rng(args.seed)
-    data = args.data or [Path("data/angle")]
-    out = args.out or Path(f"runs/angle_{args.input}")
-    out.mkdir(parents=True, exist_ok=True)
+@dataclass
+class TrainState:
+    """What one run trains and carries across epochs (and across --resume)."""
 
+    net: AngleNet
+    opt: torch.optim.Optimizer
+    sched: torch.optim.lr_scheduler.OneCycleLR
+    rng: np.random.Generator
+    start_epoch: int = 1
+    best: float = float("inf")  # best validation MAE so far (deg)
+
+
+def load_data(
+    data: list[Path], input_kind: str
+) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """Train crops as stored and validation crops already as network input.
+
+    Validation is the ``test`` split (never trained on); it is converted once here, while
+    training crops stay RGB because the augmentation converts them after each random flip.
+    """
     train_x, train_y = load_crops(data, "train")
     val_rgb, val_y = load_crops(data, "test")
-    val_x = np.stack([to_input(c, args.input) for c in val_rgb])
-    log.info("train %d crops, validation %d crops (%s)", len(train_x), len(val_x), args.input)
+    val_x = np.stack([to_input(c, input_kind) for c in val_rgb])
+    log.info("train %d crops, validation %d crops (%s)", len(train_x), len(val_x), input_kind)
+    return train_x, train_y, val_x, val_y
 
+
+def build_state(args: argparse.Namespace, n_train: int, rng: np.random.Generator) -> TrainState:
+    """A fresh network, AdamW and one-cycle schedule, or all of them restored from --resume.
+
+    The schedule spans every epoch, so a resumed run must restore it (and the rng) to go on
+    exactly where last.pt stopped.
+    """
     net = AngleNet(channels=in_channels(args.input))
     opt = torch.optim.AdamW(net.parameters(), lr=args.lr, weight_decay=args.weight_decay)
-    steps = (len(train_x) + args.batch_size - 1) // args.batch_size
+    steps = (n_train + args.batch_size - 1) // args.batch_size
     sched = torch.optim.lr_scheduler.OneCycleLR(
         opt, max_lr=args.lr, total_steps=args.epochs * steps, pct_start=0.15
     )
-    start_epoch, best = 1, float("inf")
+    state = TrainState(net, opt, sched, rng)
     if args.resume:
-        state = torch.load(args.resume, map_location="cpu", weights_only=False)
-        net.load_state_dict(state["model"])
-        opt.load_state_dict(state["optimizer"])
-        sched.load_state_dict(state["scheduler"])
-        rng.bit_generator.state = state["rng"]
-        start_epoch, best = state["epoch"] + 1, state["best"]
-    augment = TrainAugment(args.input, p_rotate=args.p_rotate, color=not args.no_color)
-    hparams = {k: (str(v) if isinstance(v, Path) else v) for k, v in vars(args).items()}
-    hparams["data"] = [str(d) for d in data]
-    hparams["train_crops"] = len(train_x)
+        saved = torch.load(args.resume, map_location="cpu", weights_only=False)
+        net.load_state_dict(saved["model"])
+        opt.load_state_dict(saved["optimizer"])
+        sched.load_state_dict(saved["scheduler"])
+        rng.bit_generator.state = saved["rng"]
+        state.start_epoch, state.best = saved["epoch"] + 1, saved["best"]
+    return state
 
-    t0 = time.monotonic()
+
+def save_last(state: TrainState, epoch: int, hparams: dict, path: Path) -> None:
+    """Write the full training state after an epoch, so --resume can continue from it."""
+    torch.save(
+        {
+            "model": state.net.state_dict(),
+            "optimizer": state.opt.state_dict(),
+            "scheduler": state.sched.state_dict(),
+            "rng": state.rng.bit_generator.state,
+            "epoch": epoch,
+            "best": state.best,
+            "args": hparams,
+        },
+        path,
+    )
+
+
+def train_epochs(
+    args: argparse.Namespace,
+    state: TrainState,
+    sets: tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray],
+    hparams: dict,
+    out: Path,
+    t0: float,
+) -> int:
+    """Train and validate epoch by epoch, logging each and keeping best.pt and last.pt.
+
+    Returns the last epoch run (stopping early once --max-minutes is spent); a non-finite
+    loss propagates as NonFiniteLoss.
+    """
+    train_x, train_y, val_x, val_y = sets
+    augment = TrainAugment(args.input, p_rotate=args.p_rotate, color=not args.no_color)
     bar = tqdm(
-        range(start_epoch, args.epochs + 1),
+        range(state.start_epoch, args.epochs + 1),
         desc=f"train {args.input}",
         unit="epoch",
         disable=args.no_progress,
         file=sys.stderr,
     )
-    logf = (out / "log.jsonl").open("a" if args.resume else "w")
-    epoch = start_epoch - 1
-    try:
+    epoch = state.start_epoch - 1
+    with (out / "log.jsonl").open("a" if args.resume else "w") as logf:
         for epoch in bar:
             loss = train_one_epoch(
-                net,
-                opt,
-                sched,
+                state.net,
+                state.opt,
+                state.sched,
                 train_x,
                 train_y,
                 augment,
-                rng,
+                state.rng,
                 args.batch_size,
                 epoch,
                 progress=not args.no_progress,
             )
-            val = error_stats(predict(net, val_x, tta="none"), val_y)
+            val = error_stats(predict(state.net, val_x, tta="none"), val_y)
             row = {
                 "epoch": epoch,
                 "loss": round(loss, 6),
-                "lr": sched.get_last_lr()[0],
+                "lr": state.sched.get_last_lr()[0],
                 "val_mae_deg": val["mae_deg"],
                 "val_p95_deg": val["p95_deg"],
                 "val_max_deg": val["max_deg"],
@@ -162,39 +207,37 @@ def main(argv: list[str] | None = None) -> int:
             logf.write(json.dumps(row) + "\n")
             logf.flush()
             bar.set_postfix(loss=f"{loss:.5f}", val_mae=f"{val['mae_deg']:.3f}")
-            if val["mae_deg"] < best:
-                best = val["mae_deg"]
+            if val["mae_deg"] < state.best:
+                state.best = val["mae_deg"]
                 save_checkpoint(
                     out / "best.pt",
-                    net,
+                    state.net,
                     args.input,
-                    make_model_id(args.input, net),
+                    make_model_id(args.input, state.net),
                     args=hparams,
                     epoch=epoch,
                     metrics={"val_notta": val},
                 )
-            torch.save(
-                {
-                    "model": net.state_dict(),
-                    "optimizer": opt.state_dict(),
-                    "scheduler": sched.state_dict(),
-                    "rng": rng.bit_generator.state,
-                    "epoch": epoch,
-                    "best": best,
-                    "args": hparams,
-                },
-                out / "last.pt",
-            )
+            save_last(state, epoch, hparams, out / "last.pt")
             if args.max_minutes and time.monotonic() - t0 > 60 * args.max_minutes:
                 log.warning("time budget of %.1f min spent after epoch %d", args.max_minutes, epoch)
                 break
-    except NonFiniteLoss as err:
-        log.error("%s", err)
-        return 1
-    finally:
-        logf.close()
-    minutes = (time.monotonic() - t0) / 60
+    return epoch
 
+
+def finish(
+    args: argparse.Namespace,
+    out: Path,
+    val: tuple[np.ndarray, np.ndarray],
+    epoch: int,
+    minutes: float,
+) -> dict:
+    """Validate best.pt with --tta, record that in it, export it, and summarise the run.
+
+    The per-epoch choice uses no TTA (cheap); the figure the checkpoint carries is the one the
+    eval preset gives.
+    """
+    val_x, val_y = val
     best_model = load_checkpoint(out / "best.pt", expect_input=args.input)
     final = error_stats(predict(best_model.net, val_x, tta=args.tta), val_y)
     meta = best_model.meta
@@ -211,7 +254,7 @@ def main(argv: list[str] | None = None) -> int:
     if args.export:
         args.export.parent.mkdir(parents=True, exist_ok=True)
         shutil.copyfile(out / "best.pt", args.export)
-    summary = {
+    return {
         "input": args.input,
         "model": best_model.model_id,
         "best_epoch": meta["epoch"],
@@ -220,7 +263,33 @@ def main(argv: list[str] | None = None) -> int:
         "val": final,
         "checkpoint": str(args.export or out / "best.pt"),
     }
-    print(json.dumps(summary))
+
+
+def main(argv: list[str] | None = None) -> int:
+    """Train, validate every epoch, keep the best, report JSON on stdout."""
+    args = get_args_parser().parse_args(argv)
+    logging.basicConfig(level="INFO", format="%(asctime)s %(name)s %(levelname)s %(message)s")
+    torch.set_num_threads(args.threads)
+    torch.manual_seed(args.seed)
+    rng = np.random.default_rng(args.seed)
+    data = args.data or [Path("data/angle")]
+    out = args.out or Path(f"runs/angle_{args.input}")
+    out.mkdir(parents=True, exist_ok=True)
+
+    sets = load_data(data, args.input)
+    state = build_state(args, len(sets[0]), rng)
+    hparams = {k: (str(v) if isinstance(v, Path) else v) for k, v in vars(args).items()}
+    hparams["data"] = [str(d) for d in data]
+    hparams["train_crops"] = len(sets[0])
+
+    t0 = time.monotonic()
+    try:
+        epoch = train_epochs(args, state, sets, hparams, out, t0)
+    except NonFiniteLoss as err:
+        log.error("%s", err)
+        return 1
+    minutes = (time.monotonic() - t0) / 60
+    print(json.dumps(finish(args, out, sets[2:], epoch, minutes)))
     return 0
 
 

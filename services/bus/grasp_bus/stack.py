@@ -3,8 +3,9 @@
 It waits until each service's liveliness token is up before saying the stack is ready, then
 supervises: a crashed process is restarted with backoff and a limit, a hung one (its health
 query unanswered) is killed and restarted, each event is logged, and the rest keeps running
-(see Policy). On Ctrl-C or SIGTERM it stops every process it started (by its own pid),
-leaving none behind. ``--then CMD`` runs one command against the ready stack and then stops it.
+(see Policy, in grasp_bus.supervise). On Ctrl-C or SIGTERM it stops every process it started
+(by its own pid), leaving none behind. ``--then CMD`` runs one command against the ready
+stack and then stops it.
 """
 
 from __future__ import annotations
@@ -21,7 +22,6 @@ import sys
 import threading
 import time
 from concurrent.futures import ThreadPoolExecutor
-from dataclasses import dataclass, field
 
 import zenoh
 
@@ -33,6 +33,7 @@ from grasp_bus.launch import spawn, wait_endpoint
 from grasp_bus.logs import setup_logging
 from grasp_bus.messages import HealthReply
 from grasp_bus.presence import presence_of
+from grasp_bus.supervise import Child, Policy
 
 log = logging.getLogger("grasp-stack")
 
@@ -51,47 +52,6 @@ def _wait_port(endpoint: str, timeout: float) -> None:
         raise BusError(
             "timeout", f"router did not open {endpoint} within {timeout:.0f} s"
         ) from None
-
-
-@dataclass
-class Policy:
-    """How the stack heals: restarts with backoff and a limit, hung services killed.
-
-    Like ROS 2 launch's ``respawn`` and dora's ``restart_policy``: a crashed process is
-    restarted after ``backoff`` s, doubling up to ``max_backoff``; after ``max_restarts``
-    within ``window`` s it is given up (logged) and the rest keeps running. A process whose
-    instance has not answered ``health`` for ``hung_after`` s (0: never) is killed and
-    restarted like a crash. While the router itself is down nobody can answer, so services
-    are not judged then.
-    """
-
-    max_restarts: int = 5
-    window: float = 120.0
-    backoff: float = 0.5
-    max_backoff: float = 10.0
-    hung_after: float = 8.0
-    health_period: float = 1.0
-    health_timeout: float = 1.5
-
-
-@dataclass
-class Child:
-    """One supervised process and its restart record."""
-
-    name: str
-    argv: list[str]
-    proc: subprocess.Popen | None = None
-    started: float = 0.0
-    last_ok: float = 0.0  # monotonic time of its last health answer (0: none yet)
-    restarts: list[float] = field(default_factory=list)
-    due: float | None = None  # when to start it again
-    gave_up: bool = False
-    events: list[str] = field(default_factory=list)
-
-    @property
-    def pid(self) -> int | None:
-        """The pid of the running process, if any."""
-        return self.proc.pid if self.proc is not None and self.proc.poll() is None else None
 
 
 class Stack:
@@ -205,26 +165,8 @@ class Stack:
     # --- healing -------------------------------------------------------------------------
 
     def _schedule_restart(self, c: Child, why: str) -> None:
-        now = time.monotonic()
-        p = self.policy
-        c.restarts = [t for t in c.restarts if now - t < p.window]
-        if len(c.restarts) >= p.max_restarts:
-            c.gave_up, c.proc = True, None
-            self._event(
-                c,
-                logging.ERROR,
-                f"{c.name} {why}; gave up after {len(c.restarts)} restarts in {p.window:.0f} s "
-                "(the rest of the stack keeps running)",
-            )
-            return
-        delay = min(p.max_backoff, p.backoff * 2 ** len(c.restarts))
-        c.restarts.append(now)
-        c.due, c.proc = now + delay, None
-        self._event(
-            c,
-            logging.WARNING,
-            f"{c.name} {why}; restart {len(c.restarts)}/{p.max_restarts} in {delay:.1f} s",
-        )
+        level, msg = c.schedule_restart(self.policy, why, time.monotonic())
+        self._event(c, level, msg)
 
     def _health(self) -> dict[int, float]:
         """Pid -> monotonic time, for every instance that answered health just now."""

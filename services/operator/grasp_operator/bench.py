@@ -49,6 +49,7 @@ def _episodes(session: zenoh.Session, args: argparse.Namespace) -> dict:
     n = args.episodes_per_case
     results: dict[str, list[bool]] = {f"{o}/{g}": [] for o, g in cases}
     cycles, computes, failures = [], [], []
+    traffic: dict[str, list[dict[str, int]]] = {o: [] for o in OBJECTS}
     bar = tqdm(total=n * len(cases), desc="picks", unit="pick", disable=args.no_progress)
     for c, (obj, grip) in enumerate(cases):
         for k in range(n):
@@ -75,6 +76,7 @@ def _episodes(session: zenoh.Session, args: argparse.Namespace) -> dict:
             results[f"{obj}/{grip}"].append(ok)
             cycles.append(res.cycle_s)
             computes.append(res.compute_ms)
+            traffic[obj].append(res.bus)
             if not ok:
                 why = res.error.message if res.error else f"object rose {z - rest_z:.3f} m"
                 failures.append({"case": f"{obj}/{grip}", "seed": seed, "reason": why})
@@ -90,8 +92,25 @@ def _episodes(session: zenoh.Session, args: argparse.Namespace) -> dict:
         "cycle_s_p95": round(float(np.percentile(cycles, 95)), 3),
         "compute_ms_p50": round(float(np.percentile(computes, 50)), 1),
         "compute_ms_p95": round(float(np.percentile(computes, 95)), 1),
+        "bus_per_pick": _traffic(traffic),
         "failures": failures,
     }
+
+
+def _traffic(by_object: dict[str, list[dict[str, int]]]) -> dict:
+    """The planner's bus round trips and payload bytes per pick, by object (GraspResult.bus)."""
+    out = {}
+    for obj, rows in by_object.items():
+        if not rows:
+            continue
+        calls = [r.get("calls", 0) for r in rows]
+        out[obj] = {
+            "round_trips_p50": float(np.percentile(calls, 50)),
+            "round_trips_max": int(max(calls)),
+            "bytes_out_p50": int(np.percentile([r.get("bytes_out", 0) for r in rows], 50)),
+            "bytes_in_p50": int(np.percentile([r.get("bytes_in", 0) for r in rows], 50)),
+        }
+    return out
 
 
 def bench_pick(args: argparse.Namespace) -> dict:

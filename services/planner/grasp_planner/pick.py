@@ -15,7 +15,6 @@ import math
 import threading
 import time
 from contextlib import suppress
-from dataclasses import dataclass, field
 
 import numpy as np
 import zenoh
@@ -31,12 +30,12 @@ from grasp_bus.messages import (
     Detection,
     DetectReply,
     DetectRequest,
-    ErrorInfo,
     ExecuteReply,
     ExecuteRequest,
     Frame,
     GraspRequest,
     GraspResult,
+    GripperEvent,
     GripperReply,
     GripperRequest,
     Image,
@@ -54,6 +53,7 @@ from grasp_bus.messages import (
 from grasp_bus.motion import MotionCaller
 from grasp_bus.presence import presence_of
 from grasp_planner.camera import world_to_pixel
+from grasp_planner.context import PickRun, Timeouts, error_info
 from grasp_planner.decisions import (
     above_pose,
     box_on_table,
@@ -62,51 +62,14 @@ from grasp_planner.decisions import (
     look_pose,
     world_yaw,
 )
-from grasp_planner.trajectory import Limits, Plan, hold, plan
+from grasp_planner.trajectory import Limits, Plan, chain, hold, plan
 from grasp_robotics.crops import square_crop
 from grasp_robotics.images import image_to_array
 from grasp_robotics.kinematics import Scara
 
 log = logging.getLogger("grasp-planner")
 
-
-class Timeouts:
-    """Per-call timeouts (s). A dead detector is noticed within ``detect``."""
-
-    sim = 10.0
-    detect = 3.0
-    angle = 3.0
-    motion_margin = 10.0
-
-
-@dataclass
-class PickRun:
-    """Everything one pick has learned so far; each stage reads and extends it."""
-
-    req: GraspRequest
-    res: GraspResult = field(init=False)
-    stage: str = ""
-    detail: str = ""
-    desc: RobotDescription | None = None
-    kin: Scara | None = None
-    limits: Limits | None = None
-    dt: float = 0.01
-    z_obj: float = 0.0
-    q: np.ndarray | None = None
-    frame: Frame | None = None
-    target: Detection | None = None
-    xy: np.ndarray | None = None
-    yaw: float | None = None
-    q_above: np.ndarray | None = None
-    q_grasp: np.ndarray | None = None
-    q_lift: np.ndarray | None = None
-    plan_s: float = 0.0
-    perception_s: float = 0.0
-
-    def __post_init__(self) -> None:
-        self.res = GraspResult(
-            success=False, object=self.req.object, gripper=self.req.gripper or "?", stages=[]
-        )
+SETTLE_S = 0.1  # the arm rests this long between the parts of a compound motion
 
 
 class Picker:
@@ -130,6 +93,7 @@ class Picker:
         self._busy = threading.Lock()
         self._current: tuple[str, float] | None = None
         self._requester = ""  # the liveliness key of whoever asked for the pick running now
+        self._descs: dict[str, RobotDescription] = {}  # by RobotState.description_hash
 
     # --- bus calls ---------------------------------------------------------------------------
 
@@ -143,10 +107,16 @@ class Picker:
             startup=1.0,
         )
 
-    def _execute(self, p: Plan) -> ExecuteReply:
+    def _execute(
+        self, p: Plan, gripper: list[GripperEvent] | None = None, capture: str | None = None
+    ) -> ExecuteReply:
+        """One leased motion; gripper events and a closing capture ride in the same request."""
         self._requester_present()
-        req = ExecuteRequest(points=p.points.tolist(), dt=p.dt)
-        timeout = p.duration + self.t.motion_margin
+        req = ExecuteRequest(
+            points=p.points.tolist(), dt=p.dt, gripper=gripper or [], capture=capture
+        )
+        timeout = p.duration + self.t.motion_margin + self.t.gripper * len(req.gripper)
+        timeout += self.t.capture if capture else 0.0
         return self.motion.execute(req, timeout, on_behalf_of=[self._requester])
 
     def _gripper(self, command: str) -> GripperReply:
@@ -220,10 +190,8 @@ class Picker:
             ("locate", self._locate_target),
             *([("refine", self._refine)] if req.refine else []),
             ("approach", self._approach),
-            ("descend", self._descend),
             ("close", self._close),
             ("lift", self._lift),
-            ("verify", self._verify),
             *([("place", self._place)] if req.place_back else []),
         ]
         try:
@@ -232,10 +200,10 @@ class Picker:
             res.success = True  # only now: every stage it ran succeeded, place included
         except BusError as err:
             self._stop_arm()
-            res.error = _error_info(run.stage, str(err.code), err.message, err.service)
+            res.error = error_info(run.stage, str(err.code), err.message, err.service)
         except ValueError as err:  # IK / planning failures
             self._stop_arm()
-            res.error = _error_info(run.stage, str(ErrorCode.OUT_OF_LIMITS), str(err), "")
+            res.error = error_info(run.stage, str(ErrorCode.OUT_OF_LIMITS), str(err), "")
         res.cycle_s = time.monotonic() - t0
         res.plan_ms = run.plan_s * 1000
         res.compute_ms = (run.plan_s + run.perception_s) * 1000
@@ -278,19 +246,32 @@ class Picker:
 
     # --- motion and perception helpers -------------------------------------------------------
 
-    def _move(self, run: PickRun, q1: np.ndarray) -> None:
-        """Plan (timed) and execute a motion from where the arm is to ``q1``."""
+    def _plan(self, run: PickRun, q0: np.ndarray, q1: np.ndarray) -> Plan:
+        """A timed Ruckig plan from ``q0`` to ``q1``."""
         p0 = time.perf_counter()
         try:
-            p = plan(run.q, q1, run.limits, run.dt)
+            return plan(q0, q1, run.limits, run.dt)
         finally:
             run.plan_s += time.perf_counter() - p0
-        run.q = np.asarray(self._execute(p).final_q)
+
+    def _move(
+        self, run: PickRun, p: Plan, gripper: list[GripperEvent] | None = None, look: bool = False
+    ) -> ExecuteReply:
+        """Execute ``p`` (with its gripper events; a frame at the end if ``look``)."""
+        rep = self._execute(p, gripper, "rgb8" if look else None)
+        run.q = np.asarray(rep.final_q)
+        if look:
+            if rep.frame is None:
+                raise BusError(ErrorCode.INTERNAL, "the sim sent no frame for a look", "sim")
+            run.frame = rep.frame
+            run.q = np.asarray(rep.frame.arm_q)
+        return rep
 
     def _look(self, run: PickRun) -> Frame:
         """A frame now, with the camera pose it was taken from."""
         frame = self._sim("capture", CaptureRequest(), Frame)
         run.q = np.asarray(frame.arm_q)
+        run.frame = frame
         return frame
 
     def _perceive(self, run: PickRun, fn, *a):
@@ -313,14 +294,22 @@ class Picker:
     # --- the stages ---------------------------------------------------------------------------
 
     def _describe(self, run: PickRun) -> None:
+        """The robot's state, and its description (fetched only when its hash is new)."""
         req = run.req
-        desc = self._sim("robot", None, RobotDescription)
-        if req.gripper and req.gripper != desc.gripper:
-            seed = self._sim("state", StateRequest(), RobotState).scene_seed
+        st = self._sim("state", StateRequest(), RobotState)
+        if req.gripper and req.gripper != st.gripper:
+            seed = st.scene_seed
             self._sim("reset", ResetRequest(seed=max(seed, 0), gripper=req.gripper), SceneReply)
-            desc = self._sim("robot", None, RobotDescription)
+            st = self._sim("state", StateRequest(), RobotState)
             run.detail = f"tool change to the {req.gripper}-finger gripper (scene {seed} rebuilt)"
-        run.desc = desc
+        desc = self._descs.get(st.description_hash) if st.description_hash else None
+        if desc is None:
+            desc = self._sim("robot", None, RobotDescription)
+            if st.description_hash:
+                if len(self._descs) >= 8:
+                    self._descs.clear()
+                self._descs[st.description_hash] = desc
+        run.desc, run.state = desc, st
         run.kin = Scara.from_description(desc)
         run.limits = Limits.from_scara(run.kin, self.speed)
         run.dt = desc.control_dt
@@ -328,12 +317,16 @@ class Picker:
         run.z_obj = desc.object(req.object).rest_z
 
     def _observe(self, run: PickRun) -> None:
-        run.q = np.asarray(self._sim("state", StateRequest(), RobotState).q)
-        self._gripper("open")
+        """To the observation pose with the gripper open, and a frame: one request at most."""
+        run.q = np.asarray(run.state.q)
         q_obs = np.asarray(run.desc.observation_pose, dtype=float)
+        opened = [] if run.state.gripper_command == "open" else [GripperEvent(at=0, command="open")]
         if np.abs(run.q - q_obs).max() > 1e-3:
-            self._move(run, q_obs)
-        run.frame = self._look(run)
+            self._move(run, self._plan(run, run.q, q_obs), opened, look=True)
+        elif opened:
+            self._move(run, hold(run.q, 0.0, run.dt), opened, look=True)
+        else:
+            self._look(run)
 
     def _detect_target(self, run: PickRun) -> None:
         dets = self._perceive(run, self._detect, run.frame)
@@ -353,8 +346,8 @@ class Picker:
         if q_look is None:
             run.detail = "skipped: no arm pose puts the camera above the object"
             return
-        self._move(run, q_look)
-        frame = self._look(run)
+        self._move(run, self._plan(run, run.q, q_look), look=True)
+        frame = run.frame
         dets = self._perceive(run, self._detect, frame)
         expect = world_to_pixel(frame.camera, np.array([run.xy[0], run.xy[1], run.z_obj]))
         run.target = choose(dets.detections, run.req.object, near=expect)
@@ -362,14 +355,17 @@ class Picker:
         run.detail = f"({run.xy[0]:.3f}, {run.xy[1]:.3f}) m"
 
     def _approach(self, run: PickRun) -> None:
+        """Above the object, settle, then straight down to the grasp pose: one motion."""
         res = run.res
         res.position = [float(run.xy[0]), float(run.xy[1]), run.z_obj]
         res.yaw_deg = None if run.yaw is None else math.degrees(run.yaw)
         run.q_grasp, run.q_lift = grasp_and_lift(run.desc, run.q_above)
-        self._move(run, run.q_above)
-
-    def _descend(self, run: PickRun) -> None:
-        self._move(run, run.q_grasp)
+        p, _ = chain(
+            self._plan(run, run.q, run.q_above),
+            hold(run.q_above, SETTLE_S, run.dt),
+            self._plan(run, run.q_above, run.q_grasp),
+        )
+        self._move(run, p)
 
     def _close(self, run: PickRun) -> None:
         g = self._gripper("close")
@@ -381,11 +377,14 @@ class Picker:
             )
 
     def _lift(self, run: PickRun) -> None:
-        self._move(run, run.q_lift)
-
-    def _verify(self, run: PickRun) -> None:
+        """Lift, hold for ``hold_s`` and check the object is still held: one motion."""
         req = run.req
-        rep = self._execute(hold(run.q, req.hold_s, run.dt))
+        p, _ = chain(
+            self._plan(run, run.q, run.q_lift),
+            hold(run.q_lift, SETTLE_S, run.dt),
+            hold(run.q_lift, req.hold_s, run.dt),
+        )
+        rep = self._move(run, p)
         run.res.held = rep.held
         run.detail = f"holds {rep.held} after {req.hold_s:.1f} s"
         if rep.held != req.object:
@@ -395,9 +394,13 @@ class Picker:
             )
 
     def _place(self, run: PickRun) -> None:
-        self._move(run, run.q_grasp)
-        self._gripper("open")
-        self._move(run, run.q_above)
+        """Down to the grasp pose, settle, release, and back up: one motion."""
+        p, starts = chain(
+            self._plan(run, run.q, run.q_grasp),
+            hold(run.q_grasp, SETTLE_S, run.dt),
+            self._plan(run, run.q_grasp, run.q_above),
+        )
+        self._move(run, p, [GripperEvent(at=starts[2], command="open")])
 
     def _stop_arm(self) -> None:
         """Cancel any motion before reporting a failure (the lease stops it if this is lost)."""
@@ -405,9 +408,3 @@ class Picker:
             call(self.session, keys.SIM_STOP, StopRequest(), StopReply, timeout=1.0)
         except BusError as err:
             log.warning("could not tell the sim to stop (its motion lease stops it): %s", err)
-
-
-def _error_info(stage: str, code: str, message: str, service: str) -> ErrorInfo:
-    """The failure as the operator reads it: stage, then what happened to whom."""
-    where = f"stage {stage}: " if stage else ""
-    return ErrorInfo(code=code, message=f"{where}{message}", stage=stage, service=service)

@@ -86,3 +86,26 @@ def hold(q: np.ndarray, seconds: float, dt: float) -> Plan:
     return Plan(
         points=np.repeat(np.asarray(q, dtype=float)[None], n + 1, axis=0), dt=dt, duration=n * dt
     )
+
+
+def chain(*plans: Plan) -> tuple[Plan, list[int]]:
+    """Plans back to back as one trajectory (each must start where the one before ended).
+
+    Returns the joined plan and, per part, the index of its first new point: a gripper event
+    at that index acts once the parts before it are done (see ExecuteRequest.gripper).
+    """
+    if not plans:
+        raise PlanningError("chain() needs at least one plan")
+    dt = plans[0].dt
+    pts, starts = [plans[0].points], [0]
+    n = len(plans[0].points)
+    for p in plans[1:]:
+        if abs(p.dt - dt) > 1e-12:
+            raise PlanningError(f"cannot chain plans sampled at {dt} s and {p.dt} s")
+        gap = np.abs(p.points[0] - pts[-1][-1]).max()
+        if gap > 1e-6:
+            raise PlanningError(f"plan starts {gap:.2e} away from where the one before ended")
+        starts.append(n)
+        pts.append(p.points[1:])
+        n += len(p.points) - 1
+    return Plan(points=np.concatenate(pts), dt=dt, duration=sum(p.duration for p in plans)), starts

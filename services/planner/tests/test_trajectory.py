@@ -7,7 +7,7 @@ import pytest
 
 from grasp_bus.messages import RobotDescription
 from grasp_planner.camera import image_angle_to_yaw, pixel_to_plane, world_to_pixel
-from grasp_planner.trajectory import Limits, PlanningError, hold, plan
+from grasp_planner.trajectory import Limits, PlanningError, chain, hold, plan
 from grasp_robotics.kinematics import Scara
 
 DESC = msgspec.json.decode(
@@ -86,3 +86,17 @@ def test_pixel_plane_round_trip():
     assert image_angle_to_yaw(cam, 90.0) == pytest.approx(yaw + math.pi / 2)
     with pytest.raises(ValueError, match="behind"):
         pixel_to_plane(cam, 112, 112, 0.9)
+
+
+def test_chain_joins_plans_and_says_where_each_part_starts():
+    lim = Limits(np.full(2, 1.0), np.full(2, 4.0), np.full(2, 40.0))
+    a, b = np.zeros(2), np.array([0.3, -0.2])
+    p1, p2 = plan(a, b, lim, 0.01), plan(b, a, lim, 0.01)
+    rest = hold(b, 0.1, 0.01)
+    joined, starts = chain(p1, rest, p2)
+    assert len(joined.points) == len(p1.points) + len(rest.points) - 1 + len(p2.points) - 1
+    assert starts == [0, len(p1.points), len(p1.points) + len(rest.points) - 1]
+    assert np.allclose(joined.points[starts[2] - 1], b) and np.allclose(joined.points[-1], a)
+    assert joined.duration == pytest.approx(p1.duration + rest.duration + p2.duration)
+    with pytest.raises(PlanningError, match="away from where"):
+        chain(p1, p1)

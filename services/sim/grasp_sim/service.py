@@ -4,10 +4,8 @@ Queries: robot, reset, capture, state, execute, gripper, truth, trace, stop (and
 every service). ``trace`` returns the arm's joints at every control step of the last 60 s of
 motion, with wall-clock stamps: how fault tests read what the arm did after a failure.
 
-Motions are leased (grasp_bus.motion): execute and gripper name their owners and carry a
-motion id whose heartbeats arrive on grasp/sim/v2/heartbeat. The arm is held still, with the
-reason logged, published in RobotState.fault and sent back as the error, as soon as an owner's
-token vanishes, heartbeats stop, the deadline passes or a real-time motion falls behind.
+Motions (execute, gripper, stop, trace and their leases) are grasp_sim.control's; this module
+wires them, the renderer, the scene and the queries together.
 
 Threads: Zenoh callbacks hand queries to grasp_bus.server's pool; one render thread owns the GL
 contexts (stream frames and capture requests); physics runs inside execute/gripper requests,
@@ -17,12 +15,12 @@ physics steps or a frame is snapshotted, so frames keep streaming during motions
 
 from __future__ import annotations
 
+import hashlib
 import logging
 import queue
 import threading
 import time
 import uuid
-from collections import deque
 from concurrent.futures import Future
 
 import cv2
@@ -35,12 +33,9 @@ from grasp_bus.errors import BusError, ErrorCode
 from grasp_bus.messages import (
     CameraModel,
     CaptureRequest,
-    ExecuteReply,
     ExecuteRequest,
     Frame,
-    GripperReply,
     GripperRequest,
-    Heartbeat,
     Image,
     ObjectPose,
     ResetRequest,
@@ -48,39 +43,18 @@ from grasp_bus.messages import (
     RobotState,
     SceneReply,
     StateRequest,
-    StopReply,
     StopRequest,
-    TraceReply,
     TraceRequest,
     TruthReply,
     TruthRequest,
-    decode,
     encode,
 )
-from grasp_bus.motion import Lease
-from grasp_bus.presence import Presence
 from grasp_bus.server import Handler, Service
+from grasp_sim.control import CAPTURE_S, Motions
 from grasp_sim.render import FrameRenderer
 from grasp_sim.world import ARM_JOINTS, GRIPPERS, OBJECT_CLASSES, World
 
 log = logging.getLogger("grasp-sim")
-
-MAX_TRAJECTORY_POINTS = 60_000  # 10 minutes at 100 Hz
-LIMIT_TOL = 1e-6
-VELOCITY_TOL = 1.10  # a sample-to-sample step may exceed max velocity by 10 %
-
-
-def plain(value: object) -> object:
-    """Numpy scalars and arrays (and containers of them) as plain Python, for msgpack."""
-    if isinstance(value, dict):
-        return {str(k): plain(v) for k, v in value.items()}
-    if isinstance(value, (list, tuple)):
-        return [plain(v) for v in value]
-    if isinstance(value, np.ndarray):
-        return plain(value.tolist())
-    if isinstance(value, np.generic):
-        return value.item()
-    return value
 
 
 class SimService:
@@ -104,25 +78,20 @@ class SimService:
         self.width, self.height = width, height
         self.stream_encoding = stream_encoding
         self.lock = threading.RLock()  # guards world.model/data
-        self.motion = threading.Lock()  # one motion (execute, gripper, reset) at a time
         self._closing = threading.Event()
         self._captures: queue.Queue[tuple[Future, str]] = queue.Queue()
         self._seq = 0
         self._scene_seed = scene_seed
         self.instance = uuid.uuid4().hex[:12]
-        self._lease: Lease | None = None  # the motion running now
-        self._fault = ""  # why the last motion was stopped
-        self._trace: deque[tuple[float, list[float]]] = deque(maxlen=6000)  # 60 s at 100 Hz
-        self.presence = Presence(session)
-        self.presence.on_departure(self._on_departure)
-        self._beats = session.declare_subscriber(keys.SIM_HEARTBEAT, self._on_heartbeat)
-        self._desc = world.description()
-        self._limits = self._joint_limits()
-        self.frame_pub = session.declare_publisher(
-            keys.SIM_FRAME, congestion_control=zenoh.CongestionControl.DROP, express=True
-        )
         self.state_pub = session.declare_publisher(
             keys.SIM_STATE, congestion_control=zenoh.CongestionControl.DROP
+        )
+        self.motions = Motions(
+            session, world, self.lock, realtime, self.capture, self.publish_state, self.instance
+        )
+        self._describe()
+        self.frame_pub = session.declare_publisher(
+            keys.SIM_FRAME, congestion_control=zenoh.CongestionControl.DROP, express=True
         )
         self._render_ready = threading.Event()
         self._render_error: BaseException | None = None
@@ -140,26 +109,38 @@ class SimService:
                 "robot": Handler(TruthRequest, self.on_robot),
                 "reset": Handler(ResetRequest, self.on_reset),
                 "capture": Handler(CaptureRequest, self.on_capture),
-                "execute": Handler(ExecuteRequest, self.on_execute, max_payload=payload),
-                "gripper": Handler(GripperRequest, self.on_gripper),
+                "execute": Handler(ExecuteRequest, self.motions.on_execute, max_payload=payload),
+                "gripper": Handler(GripperRequest, self.motions.on_gripper),
                 "truth": Handler(TruthRequest, self.on_truth),
-                "trace": Handler(TraceRequest, self.on_trace),
+                "trace": Handler(TraceRequest, self.motions.on_trace),
                 "state": Handler(StateRequest, lambda _req: self.state()),
-                "stop": Handler(StopRequest, self.on_stop),
+                "stop": Handler(StopRequest, self.motions.on_stop),
             },
             instance=self.instance,
         )
 
     # --- helpers ---------------------------------------------------------------------------
 
-    def _joint_limits(self) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-        by_name = {j.name: j for j in self._desc.joints}
-        js = [by_name[n] for n in ARM_JOINTS]
-        return (
-            np.array([j.lower for j in js]),
-            np.array([j.upper for j in js]),
-            np.array([j.max_velocity for j in js]),
-        )
+    def _describe(self) -> None:
+        """Take the world's (new) description: joint limits and the content hash callers cache by."""
+        self._desc = self.world.description()
+        self._desc_hash = hashlib.sha1(encode(self._desc)).hexdigest()[:16]
+        self.motions.describe(self._desc)
+
+    def publish_state(self) -> None:
+        """Publish the state now (after a motion ends or stops)."""
+        self.state_pub.put(encode(self.state()))
+
+    def capture(self, encoding: str) -> Frame:
+        """Render a frame now on the render thread, with the camera pose it was taken from."""
+        fut: Future = Future()
+        self._captures.put((fut, encoding))
+        try:
+            return fut.result(timeout=CAPTURE_S)
+        except TimeoutError:
+            raise BusError(
+                ErrorCode.TIMEOUT, f"renderer did not produce a frame within {CAPTURE_S:.0f} s"
+            ) from None
 
     def _camera_model(self) -> CameraModel:
         pos, rot = self.world.camera_pose()
@@ -223,10 +204,12 @@ class SimService:
                 gripper=self.world.gripper,
                 gripper_opening=float(self.world.gripper_opening()),
                 held=self.world.held_object(),
-                busy=self.motion.locked(),
+                busy=self.motions.motion.locked(),
                 instance=self.instance,
-                fault=self._fault,
+                fault=self.motions.fault,
                 scene_seed=self._scene_seed,
+                gripper_command=self.world.gripper_command,
+                description_hash=self._desc_hash,
             )
 
     def _render_loop(self) -> None:
@@ -260,57 +243,6 @@ class SimService:
         finally:
             renderer.close()
 
-    def _take_motion(self, what: str) -> None:
-        if not self.motion.acquire(blocking=False):
-            raise BusError(ErrorCode.BUSY, f"cannot {what}: the arm is executing another command")
-
-    # --- motion leases -----------------------------------------------------------------------
-
-    def _on_departure(self, token: str) -> None:
-        lease = self._lease
-        if lease is not None:
-            lease.owner_gone(token)
-
-    def _on_heartbeat(self, sample: zenoh.Sample) -> None:
-        lease = self._lease
-        if lease is None:
-            return
-        try:
-            beat = decode(sample.payload.to_bytes(), Heartbeat)
-        except BusError:
-            return
-        if beat.motion_id == lease.motion_id:
-            lease.beat()
-
-    def _start_lease(
-        self, what: str, owners: list[str], motion_id: str, hb: float, duration: float
-    ) -> Lease:
-        """Refuse a motion whose owners are not on the bus; else make it the current lease."""
-        missing = self.presence.wait_alive(owners, timeout=1.0)
-        if missing:
-            raise BusError(
-                ErrorCode.FAILED,
-                f"refusing to {what}: its owner {', '.join(missing)} is not alive on the bus",
-            )
-        lease = Lease(owners, motion_id, hb, duration)
-        self._lease = lease
-        self._fault = ""
-        return lease
-
-    def _abort(self, what: str, lease: Lease, reason: str, done: int, total: int) -> BusError:
-        """Hold the arm where it is and say why the motion stopped."""
-        with self.lock:
-            q = self.world.arm_q()
-            self.world.set_arm_target(q)
-        elapsed = time.monotonic() - lease.started
-        self._fault = f"{what} stopped after {elapsed:.2f} s: {reason}"
-        log.warning("%s (%d/%d samples); holding at %s", self._fault, done, total, np.round(q, 4))
-        self.state_pub.put(encode(self.state()))
-        return BusError(
-            ErrorCode.FAILED,
-            f"{self._fault}; the arm holds at step {done} of {total}",
-        )
-
     # --- handlers --------------------------------------------------------------------------
 
     def on_robot(self, _req: TruthRequest) -> RobotDescription:
@@ -331,7 +263,7 @@ class SimService:
                     ErrorCode.BAD_REQUEST,
                     f"unknown object {name!r} (known: {', '.join(OBJECT_CLASSES)})",
                 )
-        self._take_motion("reset")
+        self.motions.take("reset")
         try:
             with self.lock:
                 try:
@@ -345,7 +277,7 @@ class SimService:
                 except ValueError as err:
                     raise BusError(ErrorCode.BAD_REQUEST, str(err)) from None
                 self._scene_seed = req.seed
-                self._desc = self.world.description()
+                self._describe()
             log.info(
                 "reset: seed %d, gripper %s, objects %s, distractors %s",
                 info.seed,
@@ -360,160 +292,11 @@ class SimService:
                 distractors=list(info.distractors),
             )
         finally:
-            self.motion.release()
+            self.motions.motion.release()
 
     def on_capture(self, req: CaptureRequest) -> Frame:
         """Render a frame now, with the camera pose it was taken from."""
-        fut: Future = Future()
-        self._captures.put((fut, req.encoding))
-        try:
-            return fut.result(timeout=10.0)
-        except TimeoutError:
-            raise BusError(
-                ErrorCode.TIMEOUT, "renderer did not produce a frame within 10 s"
-            ) from None
-
-    def validate_trajectory(self, req: ExecuteRequest) -> np.ndarray:
-        """Check every sample before anything moves; return the points as an (N, 4) array."""
-        if list(req.joints) != list(ARM_JOINTS):
-            raise BusError(
-                ErrorCode.BAD_REQUEST,
-                f"joints must be {', '.join(ARM_JOINTS)} in that order, got {req.joints}",
-            )
-        if len(req.points) > MAX_TRAJECTORY_POINTS:
-            raise BusError(
-                ErrorCode.PAYLOAD_TOO_LARGE,
-                f"trajectory has {len(req.points)} points, at most {MAX_TRAJECTORY_POINTS}",
-            )
-        pts = np.asarray(req.points, dtype=float)
-        lower, upper, vmax = self._limits
-        bad = np.argwhere((pts < lower - LIMIT_TOL) | (pts > upper + LIMIT_TOL))
-        if len(bad):
-            i, j = bad[0]
-            raise BusError(
-                ErrorCode.OUT_OF_LIMITS,
-                f"point {i}: joint {ARM_JOINTS[j]} = {pts[i, j]:.4f} outside "
-                f"[{lower[j]:.4f}, {upper[j]:.4f}]",
-            )
-        with self.lock:
-            q0 = self.world.arm_q()
-        start_tol = vmax * req.dt * VELOCITY_TOL + 0.01
-        jump = np.abs(pts[0] - q0)
-        if np.any(jump > start_tol):
-            j = int(np.argmax(jump - start_tol))
-            raise BusError(
-                ErrorCode.OUT_OF_LIMITS,
-                f"trajectory starts at {ARM_JOINTS[j]} = {pts[0, j]:.4f} but the arm is at "
-                f"{q0[j]:.4f}: the first point must be the current position",
-            )
-        if len(pts) > 1:
-            vel = np.abs(np.diff(pts, axis=0)) / req.dt
-            over = np.argwhere(vel > vmax * VELOCITY_TOL)
-            if len(over):
-                i, j = over[0]
-                raise BusError(
-                    ErrorCode.OUT_OF_LIMITS,
-                    f"points {i}->{i + 1}: joint {ARM_JOINTS[j]} moves at {vel[i, j]:.3f}/s, "
-                    f"limit {vmax[j]:.3f}/s",
-                )
-        return pts
-
-    def _pace(self, t0_wall: float, t0_sim: float) -> None:
-        if self.realtime:
-            ahead = (self.world.data.time - t0_sim) - (time.monotonic() - t0_wall)
-            if ahead > 0:
-                time.sleep(ahead)
-
-    def _behind(self, t0_wall: float, t0_sim: float) -> float:
-        """How far a real-time motion lags its schedule (0 in fast pacing)."""
-        if not self.realtime:
-            return 0.0
-        return (time.monotonic() - t0_wall) - (float(self.world.data.time) - t0_sim)
-
-    def on_execute(self, req: ExecuteRequest) -> ExecuteReply:
-        """Run a joint trajectory, sample by sample, and report how well it was tracked."""
-        pts = self.validate_trajectory(req)
-        self._take_motion("execute")
-        try:
-            lease = self._start_lease(
-                "execute", req.owner, req.motion_id, req.heartbeat_timeout, len(pts) * req.dt
-            )
-            t0_wall, t0_sim = time.monotonic(), float(self.world.data.time)
-            steps_per_point = max(1, round(req.dt / self.world.control_dt))
-            err_max = np.zeros(len(ARM_JOINTS))
-            for i, p in enumerate(pts):
-                reason = lease.check(self._behind(t0_wall, t0_sim))
-                if reason:
-                    raise self._abort("execute", lease, reason, i, len(pts))
-                with self.lock:
-                    self.world.set_arm_target(p)
-                    self.world.step(steps_per_point)
-                    q_now = self.world.arm_q()
-                    err_max = np.maximum(err_max, np.abs(q_now - p))
-                self._trace.append((time.time(), q_now.tolist()))
-                self._pace(t0_wall, t0_sim)
-            with self.lock:  # let the arm settle on the last point
-                self.world.step(max(1, round(0.1 / self.world.control_dt)))
-                final = self.world.arm_q()
-                held = self.world.held_object()
-                sim_dur = float(self.world.data.time) - t0_sim
-            self.state_pub.put(encode(self.state()))
-            return ExecuteReply(
-                samples=len(pts),
-                sim_duration=sim_dur,
-                wall_duration=time.monotonic() - t0_wall,
-                final_q=[float(v) for v in final],
-                max_tracking_error=[float(v) for v in err_max],
-                held=held,
-            )
-        finally:
-            self._lease = None
-            self.motion.release()
-
-    def on_gripper(self, req: GripperRequest) -> GripperReply:
-        """Open or close the gripper and wait until the fingers settle."""
-        self._take_motion(f"{req.command} the gripper")
-        try:
-            settled_for, last, max_time = 0, None, 1.5
-            what = f"gripper {req.command}"
-            lease = self._start_lease(
-                what, req.owner, req.motion_id, req.heartbeat_timeout, max_time
-            )
-            t0_wall, t0_sim = time.monotonic(), float(self.world.data.time)
-            with self.lock:
-                self.world.set_gripper(req.command)
-            steps = 0
-            while float(self.world.data.time) - t0_sim < max_time:
-                reason = lease.check(self._behind(t0_wall, t0_sim))
-                if reason:
-                    with self.lock:
-                        self.world.hold_gripper()
-                    raise self._abort(what, lease, reason, steps, int(max_time / 0.01))
-                steps += 1
-                with self.lock:
-                    self.world.step(1)
-                    opening = self.world.gripper_opening()
-                    q_now = self.world.arm_q()
-                self._trace.append((time.time(), q_now.tolist()))
-                if last is not None and abs(opening - last) < 1e-5:
-                    settled_for += 1
-                    if settled_for >= 10:
-                        break
-                else:
-                    settled_for = 0
-                last = opening
-                self._pace(t0_wall, t0_sim)
-            with self.lock:
-                reply = GripperReply(
-                    command=req.command,
-                    opening=float(self.world.gripper_opening()),
-                    held=self.world.held_object(),
-                )
-            self.state_pub.put(encode(self.state()))
-            return reply
-        finally:
-            self._lease = None
-            self.motion.release()
+        return self.capture(req.encoding)
 
     def on_truth(self, _req: TruthRequest) -> TruthReply:
         """Ground-truth object poses (evaluation only)."""
@@ -530,30 +313,10 @@ class SimService:
             ]
             return TruthReply(objects=objs, sim_time=float(self.world.data.time))
 
-    def on_trace(self, req: TraceRequest) -> TraceReply:
-        """The joint trace of the motions since ``req.since`` (evaluation only)."""
-        rows = [(t, q) for t, q in list(self._trace) if t >= req.since]
-        return TraceReply(
-            instance=self.instance, stamps=[t for t, _ in rows], q=[q for _, q in rows]
-        )
-
-    def on_stop(self, _req: StopRequest) -> StopReply:
-        """Stop the motion in progress; the arm holds where it is."""
-        lease = self._lease
-        if lease is not None:
-            lease.fail("stopped by a stop request")
-        with self.lock:
-            self.world.set_arm_target(self.world.arm_q())
-        return StopReply(stopped=True)
-
     def close(self) -> None:
         """Stop serving and streaming; a motion in progress stops and holds first."""
-        lease = self._lease
-        if lease is not None:
-            lease.fail("the sim is shutting down")
+        self.motions.close("the sim is shutting down")
         self.service.close()
-        self._beats.undeclare()
-        self.presence.close()
         self._closing.set()
         self._render_thread.join(timeout=5)
         self.frame_pub.undeclare()

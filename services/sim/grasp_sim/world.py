@@ -100,6 +100,7 @@ class World:
         self.data: mujoco.MjData = self._datas["two"]
         self._in_scene: list[str] = []
         self.scene: SceneSpec | None = None  # the spec of the current scene
+        self.gripper_command = "open"  # the fingers' last command: open, close or hold
         self.reset(0, "two")
 
     def _opening_from_q(self, g: str, q: np.ndarray) -> float:
@@ -124,6 +125,7 @@ class World:
         self.data = d = self._datas[spec.gripper]
         self._in_scene = spec.names
         self.scene = spec
+        self.gripper_command = "open"  # apply_scene opens the fingers
         apply_scene(m, d, self._ids[spec.gripper], spec, self._q_obs)
         info = SceneInfo(
             seed=spec.seed,
@@ -207,6 +209,7 @@ class World:
             self.data.ctrl[ids.finger_act] = self.model.actuator_ctrlrange[ids.finger_act, 0]
         else:
             raise ValueError(f"gripper command must be 'open' or 'close', got {command!r}")
+        self.gripper_command = command
 
     def hold_gripper(self) -> None:
         """Set the finger setpoints to where the fingers are now (a stopped gripper motion)."""
@@ -214,6 +217,7 @@ class World:
         rng = self.model.actuator_ctrlrange[ids.finger_act]
         q = self.data.qpos[ids.finger_qpos]
         self.data.ctrl[ids.finger_act] = np.clip(q, rng[:, 0], rng[:, 1])
+        self.gripper_command = "hold"
 
     def gripper_opening(self) -> float:
         """Metres between the pads ('two') or twice the mean pad radius ('three')."""

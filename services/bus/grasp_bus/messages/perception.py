@@ -1,0 +1,74 @@
+"""Perception: object detection, the parallelepiped's angle and swapping model weights."""
+
+from __future__ import annotations
+
+from grasp_bus.messages.core import Message, _bad
+from grasp_bus.messages.image import Image
+
+
+class DetectRequest(Message, kw_only=True, forbid_unknown_fields=True):
+    """One image to detect objects in."""
+
+    image: Image
+    seq: int = 0
+
+    def validate(self) -> None:
+        self.image.validate()
+
+
+class Detection(Message, kw_only=True, forbid_unknown_fields=True):
+    """One detected object: class label, confidence, box (x1, y1, x2, y2) in pixels."""
+
+    label: str
+    score: float
+    box: list[float]
+
+
+class DetectReply(Message, kw_only=True, forbid_unknown_fields=True):
+    """Detections of one image and the model that produced them."""
+
+    detections: list[Detection]
+    model: str
+    seq: int = 0
+    inference_ms: float = 0.0
+    stamp: float = 0.0  # the image's stamp (a streamed frame's render time), for latency
+
+
+class AngleRequest(Message, kw_only=True, forbid_unknown_fields=True):
+    """A crop of the parallelepiped (square, as grasp_robotics.crops makes it)."""
+
+    image: Image
+    input: str = "rgb"
+
+    def validate(self) -> None:
+        self.image.validate()
+        if self.input not in ("rgb", "binary"):
+            raise _bad(f"input {self.input!r} not one of rgb, binary")
+
+
+class AngleReply(Message, kw_only=True, forbid_unknown_fields=True):
+    """Estimated rotation in the image frame, degrees in [0, 180)."""
+
+    angle_deg: float
+    model: str
+
+
+class ReloadRequest(Message, kw_only=True, forbid_unknown_fields=True):
+    """Swap the weights of one input kind for a checkpoint file on the service's machine."""
+
+    path: str
+    input: str = "rgb"
+
+    def validate(self) -> None:
+        if not self.path.strip():
+            raise _bad("reload path is empty")
+        if self.input not in ("rgb", "binary"):
+            raise _bad(f"input {self.input!r} not one of rgb, binary")
+
+
+class ReloadReply(Message, kw_only=True, forbid_unknown_fields=True):
+    """The model now serving ``input`` and the one it replaced."""
+
+    model: str
+    input: str
+    previous: str

@@ -1,0 +1,124 @@
+"""The whole stack for integration tests: a router and the five services on their own port.
+
+Every process is started through grasp_bus.launch (the launcher grasp-stack uses too) and
+stopped by its own pid; a frozen one is resumed first so that it can be stopped.
+"""
+
+from __future__ import annotations
+
+import os
+import signal
+import subprocess
+import sys
+import time
+
+import numpy as np
+import zenoh
+
+from grasp_bus import keys
+from grasp_bus.client import call_retry
+from grasp_bus.config import make_config
+from grasp_bus.launch import Proc, start_router, start_service
+from grasp_bus.messages import (
+    GraspRequest,
+    GraspResult,
+    ResetRequest,
+    RobotDescription,
+    RobotState,
+    SceneReply,
+    StateRequest,
+    TruthReply,
+)
+
+PY = sys.executable
+PICK_TIMEOUT = 60
+
+
+class LocalStack:
+    """Router, sim, detector replica(s), angle and planner, with a client session on them."""
+
+    def __init__(
+        self, tmp, pace: str = "fast", detector: str = "faster-rcnn", detectors: int = 1
+    ) -> None:
+        self.tmp = str(tmp)
+        self.model = detector
+        self.endpoint, self.router = start_router(os.path.join(self.tmp, "router.log"))
+        self.sim = start_service(
+            "grasp_sim.main", self.endpoint, "sim", ["--rate", "5", "--pace", pace], self.tmp
+        )
+        self.detectors = [self.start_detector() for _ in range(detectors)]
+        self.angle = start_service("grasp_angle.main", self.endpoint, "angle", [], self.tmp)
+        self.planner = start_service(
+            "grasp_planner.main", self.endpoint, "planner", ["--detect-timeout", "3"], self.tmp
+        )
+        self.session = zenoh.open(make_config(connect=[self.endpoint], connect_timeout=10))
+        self.wait_detectors(len(self.detectors))
+
+    def wait_detectors(self, n: int, timeout: float = 60) -> None:
+        """start_service returns once *an* instance is up: wait for all ``n`` tokens."""
+        deadline = time.monotonic() + timeout
+        while len(list(self.session.liveliness().get(keys.alive("detector"), timeout=1))) < n:
+            assert time.monotonic() < deadline, f"the {n} detector replicas did not all come up"
+            time.sleep(0.2)
+
+    def start_detector(self, model: str | None = None) -> Proc:
+        return start_service(
+            "grasp_detector.main",
+            self.endpoint,
+            "detector",
+            ["--model", model or self.model],
+            self.tmp,
+        )
+
+    @property
+    def detector(self) -> Proc:
+        return self.detectors[0]
+
+    @detector.setter
+    def detector(self, proc: Proc) -> None:
+        self.detectors[0] = proc
+
+    def procs(self) -> list[Proc]:
+        return [self.planner, self.angle, *self.detectors, self.sim, self.router]
+
+    def close(self) -> None:
+        self.session.close()
+        for p in self.procs():
+            if p.alive():
+                os.kill(p.pid, signal.SIGCONT)
+            p.stop()
+
+    def reset(self, seed: int, gripper: str | None = None, **kw) -> SceneReply:
+        return call_retry(
+            self.session,
+            keys.SIM_RESET,
+            ResetRequest(seed=seed, gripper=gripper, **kw),
+            SceneReply,
+            timeout=10,
+        )
+
+    def pick(self, obj: str, **kw) -> GraspResult:
+        return call_retry(
+            self.session,
+            keys.PLANNER_GRASP,
+            GraspRequest(object=obj, **kw),
+            GraspResult,
+            timeout=PICK_TIMEOUT,
+        )
+
+    def arm_q(self) -> np.ndarray:
+        return np.array(call_retry(self.session, keys.SIM_STATE, StateRequest(), RobotState).q)
+
+    def lifted(self, obj: str) -> float:
+        desc = call_retry(self.session, keys.SIM_ROBOT, None, RobotDescription)
+        truth = call_retry(self.session, keys.SIM_TRUTH, None, TruthReply)
+        z = next(o.position[2] for o in truth.objects if o.name == obj)
+        return z - desc.object(obj).rest_z
+
+    def cli(self, *args: str) -> subprocess.Popen:
+        return subprocess.Popen(
+            [PY, "-m", "grasp_operator", "-e", self.endpoint, "--json", *args],
+            stdout=subprocess.PIPE,
+            stderr=subprocess.PIPE,
+            text=True,
+        )
