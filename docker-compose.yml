@@ -4,6 +4,11 @@
 #   docker compose up                                  # router + services
 #   docker compose run --rm grasp-operator status      # the CLI against the running stack
 #   docker compose run --rm grasp-operator snapshot /work/out/frame.png
+# This default is an OPEN bus (no TLS, no authentication, no access control), published on
+# the host's loopback only (GRASP_ROUTER_BIND=0.0.0.0 to publish it wider, at your risk).
+# Deploy with the secure override instead (TLS + mTLS, passwords, default-deny access control):
+#   grasp certs --out ./certs
+#   docker compose -f docker-compose.yml -f docker-compose.secure.yml up
 version: "3.9"
 
 x-service: &service
@@ -17,7 +22,7 @@ services:
   zenoh:
     image: eclipse/zenoh:1.10.2
     command: ["--no-multicast-scouting", "-l", "tcp/0.0.0.0:7447"]
-    ports: ["7447:7447"]
+    ports: ["${GRASP_ROUTER_BIND:-127.0.0.1}:7447:7447"]
     restart: unless-stopped
 
   grasp-sim:

@@ -38,21 +38,36 @@ class LocalStack:
     """Router, sim, detector replica(s), angle and planner, with a client session on them."""
 
     def __init__(
-        self, tmp, pace: str = "fast", detector: str = "faster-rcnn", detectors: int = 1
+        self,
+        tmp,
+        pace: str = "fast",
+        detector: str = "faster-rcnn",
+        detectors: int = 1,
+        secure: str | None = None,
     ) -> None:
         self.tmp = str(tmp)
         self.model = detector
-        self.endpoint, self.router = start_router(os.path.join(self.tmp, "router.log"))
-        self.sim = start_service(
-            "grasp_sim.main", self.endpoint, "sim", ["--rate", "5", "--pace", pace], self.tmp
-        )
+        self.secure = secure  # a `grasp certs` directory: every process in secure mode
+        self.endpoint, self.router = start_router(os.path.join(self.tmp, "router.log"), secure)
+        self.sim = self._start("grasp_sim.main", "sim", ["--rate", "5", "--pace", pace])
         self.detectors = [self.start_detector() for _ in range(detectors)]
-        self.angle = start_service("grasp_angle.main", self.endpoint, "angle", [], self.tmp)
-        self.planner = start_service(
-            "grasp_planner.main", self.endpoint, "planner", ["--detect-timeout", "3"], self.tmp
-        )
-        self.session = zenoh.open(make_config(connect=[self.endpoint], connect_timeout=10))
+        self.angle = self._start("grasp_angle.main", "angle", [])
+        self.planner = self._start("grasp_planner.main", "planner", ["--detect-timeout", "3"])
+        self.session = self.open()
         self.wait_detectors(len(self.detectors))
+
+    def _start(self, module: str, name: str, args: list[str]) -> Proc:
+        return start_service(module, self.endpoint, name, args, self.tmp, secure=self.secure)
+
+    def open(self, identity: str | None = None, secure: str | None = None) -> zenoh.Session:
+        """A client session on the stack's router (secure mode: as ``identity``)."""
+        conf = make_config(
+            connect=[self.endpoint],
+            connect_timeout=10,
+            secure=secure or self.secure,
+            identity=identity,
+        )
+        return zenoh.open(conf)
 
     def wait_detectors(self, n: int, timeout: float = 60) -> None:
         """start_service returns once *an* instance is up: wait for all ``n`` tokens."""
@@ -62,13 +77,7 @@ class LocalStack:
             time.sleep(0.2)
 
     def start_detector(self, model: str | None = None) -> Proc:
-        return start_service(
-            "grasp_detector.main",
-            self.endpoint,
-            "detector",
-            ["--model", model or self.model],
-            self.tmp,
-        )
+        return self._start("grasp_detector.main", "detector", ["--model", model or self.model])
 
     @property
     def detector(self) -> Proc:
@@ -115,9 +124,21 @@ class LocalStack:
         z = next(o.position[2] for o in truth.objects if o.name == obj)
         return z - desc.object(obj).rest_z
 
+    def _secure_flag(self) -> list[str]:
+        return ["--secure", self.secure] if self.secure else []
+
     def cli(self, *args: str) -> subprocess.Popen:
         return subprocess.Popen(
-            [PY, "-m", "grasp_operator", "-e", self.endpoint, "--json", *args],
+            [
+                PY,
+                "-m",
+                "grasp_operator",
+                "-e",
+                self.endpoint,
+                *self._secure_flag(),
+                "--json",
+                *args,
+            ],
             stdout=subprocess.PIPE,
             stderr=subprocess.PIPE,
             text=True,

@@ -22,7 +22,7 @@ from typing import TypeVar
 import msgspec
 import zenoh
 
-from grasp_bus import keys, limits
+from grasp_bus import keys, limits, security
 from grasp_bus.errors import BusError, ErrorCode
 from grasp_bus.messages import ErrorReply, decode, encode
 from grasp_bus.presence import presence_of
@@ -172,10 +172,16 @@ def _no_reply_error(
             "off; `grasp status` shows hung services)",
             service=name,
         )
+    denied = ""
+    if security.active_identity:
+        denied = (
+            f"; on this secure bus the router's access control also answers nothing when it "
+            f"denies {security.active_identity!r} the call"
+        )
     return BusError(
         ErrorCode.NO_REPLY,
         f"{who} gave zero replies to {resource} after {waited:.1f} s (it stopped serving, or "
-        "routes are still settling)",
+        f"routes are still settling{denied})",
         service=name,
     )
 
@@ -209,7 +215,7 @@ def call(
             "(refused before sending)",
             service=name,
         )
-    direct = not service or "/@" in key
+    direct = not service or bool(keys.instance_in(key))
     targets: list[tuple[str, str, str | None]] = []  # (key, instance, token to watch)
     if not direct:
         presence = presence_of(session)
@@ -219,7 +225,7 @@ def call(
             for inst in _order(service, insts)
         ]
     if not targets:
-        inst = key.split("/@", 1)[1].split("/", 1)[0] if "/@" in key else ""
+        inst = keys.instance_in(key)
         targets = [(key, inst, None)]
     if retry is None:
         retry = resource in IDEMPOTENT
@@ -247,7 +253,12 @@ def call(
     if err is not None and nobody and err.code == ErrorCode.NO_REPLY and err.service != "router":
         err = BusError(
             ErrorCode.NO_REPLY,
-            f"{key}: zero replies: no {name} is on the bus (no liveliness token; is it running?)",
+            f"{key}: zero replies: no {name} is on the bus (no liveliness token; is it running?"
+            + (
+                f" Or the access control denies {security.active_identity!r} this call.)"
+                if security.active_identity
+                else ")"
+            ),
             service=name,
         )
     assert err is not None

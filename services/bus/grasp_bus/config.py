@@ -21,7 +21,7 @@ import os
 
 import zenoh
 
-from grasp_bus import limits
+from grasp_bus import limits, security
 
 LEASE_MS = 3000
 KEEP_ALIVE = 4  # keep-alives per lease
@@ -30,6 +30,7 @@ ENV_CONNECT = "GRASP_ZENOH_CONNECT"
 ENV_LISTEN = "GRASP_ZENOH_LISTEN"
 ENV_MODE = "GRASP_ZENOH_MODE"
 ENV_CONFIG = "GRASP_ZENOH_CONFIG"
+ENV_IDENTITY = "GRASP_IDENTITY"
 
 
 def add_zenoh_args(parser: argparse.ArgumentParser) -> argparse.ArgumentParser:
@@ -79,6 +80,19 @@ def add_zenoh_args(parser: argparse.ArgumentParser) -> argparse.ArgumentParser:
         metavar="S",
         help="give up connecting to the router after S seconds (default: retry forever)",
     )
+    g.add_argument(
+        "--secure",
+        default=None,
+        metavar="DIR",
+        help="secure mode: TLS, mTLS, user/password and the router's access control, with the "
+        f"files `grasp certs --out DIR` made (env {security.ENV_SECURE})",
+    )
+    g.add_argument(
+        "--identity",
+        default=None,
+        metavar="NAME",
+        help=f"secure-mode identity (default: this process's role; env {ENV_IDENTITY})",
+    )
     return parser
 
 
@@ -95,11 +109,14 @@ def make_config(
     cfg: list[str] | None = None,
     connect_timeout: float | None = None,
     process: str = "operator",
+    secure: str | os.PathLike | None = None,
+    identity: str | None = None,
 ) -> zenoh.Config:
     """Build a zenoh.Config; explicit arguments beat environment variables beat defaults.
 
     ``process`` names the service (sim, detector, angle, planner, operator, router); it sets
-    the largest message this session accepts (grasp_bus.limits.PROCESS).
+    the largest message this session accepts (grasp_bus.limits.PROCESS) and, in secure mode
+    (``secure`` or GRASP_SECURE_DIR), the identity it logs in as unless ``identity`` is given.
     """
     config_file = config_file or os.environ.get(ENV_CONFIG)
     conf = zenoh.Config.from_file(config_file) if config_file else zenoh.Config()
@@ -107,8 +124,17 @@ def make_config(
     conf.insert_json5("mode", json.dumps(mode))
     connect = connect or _split_env(ENV_CONNECT)
     listen = listen or _split_env(ENV_LISTEN)
+    sdir = security.secure_dir(str(secure) if secure else None)
     if connect is None and mode == "client":
-        connect = [DEFAULT_ENDPOINT]
+        connect = [security.DEFAULT_SECURE_ENDPOINT if sdir else DEFAULT_ENDPOINT]
+    if sdir:
+        for ep in (connect or []) + (listen or []):
+            if not ep.startswith("tls/"):
+                raise ValueError(
+                    f"secure mode ({sdir}) speaks TLS only: endpoint {ep!r} must be tls/HOST:PORT"
+                )
+        ident = identity or os.environ.get(ENV_IDENTITY) or process
+        security.apply(conf, security.Credentials(sdir, ident), router=mode == "router")
     if connect:
         conf.insert_json5("connect/endpoints", json.dumps(connect))
     if listen:
@@ -141,13 +167,18 @@ def make_config(
 
 
 def config_from_args(args: argparse.Namespace, process: str = "operator") -> zenoh.Config:
-    """Build the config from flags added by add_zenoh_args."""
-    return make_config(
-        process=process,
-        mode=args.mode,
-        connect=args.connect,
-        listen=args.listen,
-        config_file=args.config,
-        cfg=args.cfg,
-        connect_timeout=args.connect_timeout,
-    )
+    """Build the config from flags added by add_zenoh_args; a bad setting exits with its reason."""
+    try:
+        return make_config(
+            process=process,
+            mode=args.mode,
+            connect=args.connect,
+            listen=args.listen,
+            config_file=args.config,
+            cfg=args.cfg,
+            connect_timeout=args.connect_timeout,
+            secure=args.secure,
+            identity=args.identity,
+        )
+    except (ValueError, OSError) as err:
+        raise SystemExit(f"grasp-{process}: {err}") from None

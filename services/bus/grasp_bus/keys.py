@@ -28,9 +28,16 @@ def key(service: str, resource: str, version: str = VERSION) -> str:
     return f"{PREFIX}/{service}/{version}/{resource}"
 
 
+INSTANCE = "i-"  # the chunk after the service that names one instance: grasp/<svc>/i-<id>/...
+
+
 def service_space(service: str) -> str:
-    """Key expression matching every resource of every version of a service."""
-    return f"{PREFIX}/{service}/**"
+    """Key expression matching every resource of every version of a service.
+
+    ``v$*`` matches any version chunk (v1, v2, ...) but no instance chunk (``i-<id>``), so an
+    instance key reaches that instance only, not every replica's shared queryable.
+    """
+    return f"{PREFIX}/{service}/v$*/**"
 
 
 def alive(service: str, instance: str | None = None) -> str:
@@ -39,17 +46,26 @@ def alive(service: str, instance: str | None = None) -> str:
 
 
 def instance_key(service: str, instance: str, resource: str, version: str = VERSION) -> str:
-    """Key of one resource of one instance: ``grasp/<service>/@<instance>/<version>/<resource>``.
+    """Key of one resource of one instance: ``grasp/<service>/i-<instance>/<version>/<resource>``.
 
-    ``@instance`` is a Zenoh verbatim chunk: wildcards never match it, so a query on this key
-    reaches that instance only, while ``grasp/<service>/**`` (every instance) does not see it.
+    No service's shared queryable (``service_space``: ``grasp/<service>/v$*/**``) matches it,
+    so a query on this key reaches that instance only; access control rules match every
+    instance with ``grasp/<service>/i-$*/...`` (a verbatim ``@`` chunk could not be matched).
     """
-    return f"{PREFIX}/{service}/@{instance}/{version}/{resource}"
+    return f"{PREFIX}/{service}/{INSTANCE}{instance}/{version}/{resource}"
 
 
 def instance_space(service: str, instance: str) -> str:
     """Key expression of every resource of one instance."""
-    return f"{PREFIX}/{service}/@{instance}/**"
+    return f"{PREFIX}/{service}/{INSTANCE}{instance}/**"
+
+
+def instance_in(key_expr: str) -> str:
+    """The instance a key names (``grasp/<svc>/i-<id>/...`` -> ``<id>``), or "" for a shared key."""
+    parts = str(key_expr).split("/")
+    if len(parts) >= 3 and parts[2].startswith(INSTANCE):
+        return parts[2][len(INSTANCE) :]
+    return ""
 
 
 def stream_token(service: str, instance: str | None = None) -> str:
@@ -65,10 +81,10 @@ def instance_of(alive_key: str) -> str:
 def parse(key_expr: str) -> tuple[str, str, str]:
     """Split a concrete key into (service, version, resource); raise ValueError if malformed.
 
-    An instance chunk (``grasp/<service>/@<instance>/...``) is skipped.
+    An instance chunk (``grasp/<service>/i-<instance>/...``) is skipped.
     """
     parts = str(key_expr).split("/")
-    if len(parts) >= 3 and parts[2].startswith("@"):
+    if len(parts) >= 3 and parts[2].startswith(INSTANCE):
         parts = parts[:2] + parts[3:]
     if len(parts) < 4 or parts[0] != PREFIX:
         raise ValueError(

@@ -51,7 +51,7 @@ def spawn(
 
 
 def wait_endpoint(endpoint: str, timeout: float) -> None:
-    """Block until a ``tcp/host:port`` endpoint accepts connections; TimeoutError if not."""
+    """Block until a ``tcp/`` or ``tls/host:port`` endpoint accepts connections; else TimeoutError."""
     hostport = endpoint.split("/", 1)[1]
     host, _, port = hostport.rpartition(":")
     wait_port(int(port), timeout, host.strip("[]"))
@@ -118,11 +118,17 @@ def wait_port(port: int, timeout: float = 15.0, host: str = "127.0.0.1") -> None
     raise TimeoutError(f"nothing listens on {host}:{port} after {timeout} s")
 
 
-def start_router(log_path: str | None = None) -> tuple[str, Proc]:
-    """A grasp_bus.router process on a free loopback port, listening; (endpoint, process)."""
+def start_router(log_path: str | None = None, secure: str | None = None) -> tuple[str, Proc]:
+    """A grasp_bus.router process on a free loopback port, listening; (endpoint, process).
+
+    With ``secure`` (a `grasp certs` directory) it listens on TLS only, with access control.
+    """
     port = free_port()
-    endpoint = f"tcp/127.0.0.1:{port}"
-    proc = Proc([sys.executable, "-m", "grasp_bus.router", "-l", endpoint], log_path=log_path)
+    endpoint = f"tls/localhost:{port}" if secure else f"tcp/127.0.0.1:{port}"
+    extra = ["--secure", str(secure)] if secure else []
+    proc = Proc(
+        [sys.executable, "-m", "grasp_bus.router", "-l", endpoint, *extra], log_path=log_path
+    )
     try:
         wait_port(port)
     except TimeoutError:
@@ -132,14 +138,26 @@ def start_router(log_path: str | None = None) -> tuple[str, Proc]:
 
 
 def start_service(
-    module: str, endpoint: str, name: str, args: list[str], tmp: str, timeout: float = 90.0
+    module: str,
+    endpoint: str,
+    name: str,
+    args: list[str],
+    tmp: str,
+    timeout: float = 90.0,
+    secure: str | None = None,
 ) -> Proc:
-    """Start ``python -m module -e endpoint args`` and wait for its liveliness token."""
+    """Start ``python -m module -e endpoint args`` and wait for its liveliness token.
+
+    With ``secure`` the service logs in with its own identity and the wait uses the
+    operator's.
+    """
+    extra = ["--secure", str(secure)] if secure else []
     proc = Proc(
-        [sys.executable, "-m", module, "-e", endpoint, *args],
+        [sys.executable, "-m", module, "-e", endpoint, *extra, *args],
         log_path=os.path.join(tmp, f"{name}-{time.monotonic_ns()}.log"),
     )
-    with zenoh.open(make_config(connect=[endpoint], connect_timeout=10)) as s:
+    conf = make_config(connect=[endpoint], connect_timeout=10, secure=secure)
+    with zenoh.open(conf) as s:
         deadline = time.monotonic() + timeout
         while True:
             if not proc.alive():

@@ -11,7 +11,7 @@ import argparse
 import json
 import logging
 
-from grasp_bus import limits
+from grasp_bus import limits, security
 from grasp_bus.config import add_zenoh_args, config_from_args
 from grasp_bus.logs import setup_logging
 from grasp_bus.server import Service, serve_until_signal
@@ -26,15 +26,21 @@ def main(argv: list[str] | None = None) -> int:
     args = parser.parse_args(argv)
     setup_logging()
     args.mode = "router"
+    secure = security.secure_dir(args.secure)
     if not args.listen:
-        args.listen = ["tcp/127.0.0.1:7447"]
+        args.listen = ["tls/localhost:7447" if secure else "tcp/127.0.0.1:7447"]
     conf = config_from_args(args, "router")
     conf.insert_json5("low_pass_filter", json.dumps(limits.router_filters()))
+    mode = (
+        f"secure: TLS + mTLS, user/password, access control from {secure}"
+        if secure
+        else "OPEN bus: no TLS, no authentication, no access control (development only)"
+    )
     return serve_until_signal(
         conf,
         lambda session: Service(session, "router", {}),
         "grasp-router",
-        "listening on " + ", ".join(args.listen),
+        "listening on " + ", ".join(args.listen) + f"; {mode}",
     )
 
 

@@ -2,7 +2,7 @@
 
 A single queryable on ``grasp/<service>/**`` lets the service answer a wrong key version or an
 unknown resource with an error reply that says so, instead of the caller seeing silence. A
-second one on ``grasp/<service>/@<instance>/**`` (a verbatim chunk no wildcard matches) is how
+second one on ``grasp/<service>/i-<instance>/**`` (which the shared one does not match) is how
 grasp_bus.client addresses one replica. Every service answers ``health`` on the same worker
 pool as its other queries, so a jammed service reads as hung. Queries are handled on a small
 thread pool so a long request (a trajectory) never blocks Zenoh's own threads; handlers that

@@ -25,7 +25,7 @@ from concurrent.futures import ThreadPoolExecutor
 
 import zenoh
 
-from grasp_bus import keys
+from grasp_bus import keys, security
 from grasp_bus.client import call, wait_alive
 from grasp_bus.config import make_config
 from grasp_bus.errors import BusError
@@ -67,13 +67,18 @@ class Stack:
         policy: Policy | None = None,
         wrap: dict[str, list[str]] | None = None,
         extra_listen: list[str] | None = None,
+        secure: str | None = None,
     ) -> None:
         """Processes to run; nothing starts before start().
 
         ``wrap[name]`` prefixes a service's command (e.g. ``ip netns exec NS``) and
-        ``extra_listen`` adds router endpoints (host addresses, same port).
+        ``extra_listen`` adds router endpoints (host addresses, same port). ``secure`` (a
+        `grasp certs` directory) runs every process in secure mode.
         """
         self.endpoint = endpoint
+        self.secure = secure
+        self._secure_args = ["--secure", str(secure)] if secure else []
+        self._scheme = endpoint.split("/", 1)[0]
         self.wrap = wrap or {}
         self.extra_listen = extra_listen or []
         self.services = services
@@ -117,17 +122,17 @@ class Stack:
         py = sys.executable
         if self.start_router:
             port = self.endpoint.rsplit(":", 1)[1]
-            extra = [a for host in self.extra_listen for a in ("-l", f"tcp/{host}:{port}")]
-            self.children.append(
-                Child("router", [py, "-m", "grasp_bus.router", "-l", self.endpoint, *extra])
-            )
+            extra = [a for h in self.extra_listen for a in ("-l", f"{self._scheme}/{h}:{port}")]
+            argv = [py, "-m", "grasp_bus.router", "-l", self.endpoint, *extra, *self._secure_args]
+            self.children.append(Child("router", argv))
             self._spawn(self.children[-1])
             _wait_port(self.endpoint, timeout)
         mods = dict(SERVICES)
         for name in self.services:
             endpoint = self.endpoint
             if name in self.wrap and self.extra_listen:  # behind its own link: the far address
-                endpoint = f"tcp/{self.extra_listen[0]}:{self.endpoint.rsplit(':', 1)[1]}"
+                port = self.endpoint.rsplit(":", 1)[1]
+                endpoint = f"{self._scheme}/{self.extra_listen[0]}:{port}"
             argv = [
                 *self.wrap.get(name, []),
                 py,
@@ -135,11 +140,13 @@ class Stack:
                 mods[name],
                 "-e",
                 endpoint,
+                *self._secure_args,
                 *self.service_args.get(name, []),
             ]
             self.children.append(Child(name, argv))
             self._spawn(self.children[-1])
-        self._session = zenoh.open(make_config(connect=[self.endpoint], connect_timeout=timeout))
+        conf = make_config(connect=[self.endpoint], connect_timeout=timeout, secure=self.secure)
+        self._session = zenoh.open(conf)
         for name in self.services:
             deadline = time.monotonic() + timeout
             while True:
@@ -295,8 +302,15 @@ def build_parser() -> argparse.ArgumentParser:
     parser.add_argument(
         "-l",
         "--listen",
-        default=os.environ.get("GRASP_ZENOH_CONNECT", "tcp/127.0.0.1:7447"),
-        help="router endpoint (default %(default)s)",
+        default=os.environ.get("GRASP_ZENOH_CONNECT"),
+        help="router endpoint (default tcp/127.0.0.1:7447; tls/localhost:7447 with --secure)",
+    )
+    parser.add_argument(
+        "--secure",
+        default=os.environ.get(security.ENV_SECURE) or None,
+        metavar="DIR",
+        help="secure mode for every process: TLS, mTLS, user/password and access control, "
+        "with the files of `grasp certs --out DIR` (env GRASP_SECURE_DIR)",
     )
     parser.add_argument(
         "--services",
@@ -350,6 +364,17 @@ def main(argv: list[str] | None = None) -> int:
     policy = Policy(
         max_restarts=args.max_restarts, window=args.restart_window, hung_after=args.hung_after
     )
+    args.listen = args.listen or (
+        security.DEFAULT_SECURE_ENDPOINT if args.secure else "tcp/127.0.0.1:7447"
+    )
+    if args.secure and not args.listen.startswith("tls/"):
+        parser.error(f"--secure speaks TLS only: --listen {args.listen} must be tls/HOST:PORT")
+    if not args.secure:
+        log.warning(
+            "OPEN bus on %s: no TLS, no authentication, no access control; for development "
+            "on loopback only (deploy with --secure DIR, made by `grasp certs --out DIR`)",
+            args.listen,
+        )
     stack = Stack(
         args.listen,
         services,
@@ -357,6 +382,7 @@ def main(argv: list[str] | None = None) -> int:
         not args.no_router,
         args.log_dir,
         policy,
+        secure=args.secure,
     )
     stop = threading.Event()
 
@@ -371,6 +397,8 @@ def main(argv: list[str] | None = None) -> int:
         log.info("stack ready on %s: %s", args.listen, ", ".join(services))
         if args.then:
             env = dict(os.environ, GRASP_ZENOH_CONNECT=args.listen)
+            if args.secure:
+                env[security.ENV_SECURE] = args.secure
             child = subprocess.Popen(args.then, shell=True, env=env)
             while child.poll() is None and not stop.is_set():
                 stack.supervise()

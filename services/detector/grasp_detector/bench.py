@@ -33,7 +33,7 @@ from grasp_robotics.images import image_to_array
 
 
 def _router_up(endpoint: str) -> bool:
-    host, _, port = endpoint.removeprefix("tcp/").rpartition(":")
+    host, _, port = endpoint.split("/", 1)[-1].rpartition(":")
     try:
         with socket.create_connection((host, int(port)), timeout=0.5):
             return True
@@ -168,7 +168,15 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--detector-threads", type=int, default=1, help="for a detector it starts")
     p.add_argument("--iterations", type=int, default=200, help="in-process inference runs")
     p.add_argument("--json", action="store_true")
+    p.add_argument(
+        "--secure",
+        default=None,
+        metavar="DIR",
+        help="measure on a secure bus (TLS, mTLS, access control; files of `grasp certs`)",
+    )
     args = p.parse_args(argv)
+    if args.secure and args.connect == DEFAULT_ENDPOINT:
+        args.connect = "tls/localhost:7447"
 
     started: list[tuple[str, Proc]] = []
     names: list[str] = []
@@ -177,10 +185,11 @@ def main(argv: list[str] | None = None) -> int:
     out: dict = {}
     try:
         if not _router_up(endpoint):
-            endpoint, proc = start_router()
+            endpoint, proc = start_router(secure=args.secure)
             started.append(("router", proc))
             names.append("router")
-        with zenoh.open(make_config(connect=[endpoint], connect_timeout=10)) as s:
+        conf = make_config(connect=[endpoint], connect_timeout=10, secure=args.secure)
+        with zenoh.open(conf) as s:
             own_sim = not alive_instances(s, "sim")
             if own_sim:
                 started.append(
@@ -192,6 +201,7 @@ def main(argv: list[str] | None = None) -> int:
                             "sim",
                             ["--rate", "0", "--pace", "fast"],
                             tmp,
+                            secure=args.secure,
                         ),
                     )
                 )
@@ -216,12 +226,15 @@ def main(argv: list[str] | None = None) -> int:
                 if args.weights:
                     extra += ["--weights", args.weights]
                 extra += ["--verifier", args.verifier]
-                proc = start_service("grasp_detector.main", endpoint, "detector", extra, tmp)
+                proc = start_service(
+                    "grasp_detector.main", endpoint, "detector", extra, tmp, secure=args.secure
+                )
                 started.append(("detector", proc))
                 names.append("detector")
             out["stream"] = stream(s, frames if own_sim else None, args.seconds)
             out["query"] = queries(s, frames[0], args.seconds)
         out["endpoint"] = endpoint
+        out["secure"] = bool(args.secure)
         out["started"] = names
     finally:
         for _, proc in reversed(started):

@@ -16,7 +16,7 @@ import tempfile
 import numpy as np
 import zenoh
 
-from grasp_bus import keys
+from grasp_bus import keys, security
 from grasp_bus.client import alive_instances, call_retry
 from grasp_bus.config import DEFAULT_ENDPOINT, make_config
 from grasp_bus.errors import BusError
@@ -118,21 +118,23 @@ def bench_pick(args: argparse.Namespace) -> dict:
     from grasp_bus.launch import free_port
     from grasp_bus.stack import Stack, installed_services
 
-    endpoint = (
-        (args.connect or [None])[0] or os.environ.get("GRASP_ZENOH_CONNECT") or DEFAULT_ENDPOINT
-    )
+    secure = security.secure_dir(args.secure)
+    default = security.DEFAULT_SECURE_ENDPOINT if secure else DEFAULT_ENDPOINT
+    endpoint = (args.connect or [None])[0] or os.environ.get("GRASP_ZENOH_CONNECT") or default
     stack = None
     session = None
     try:
         try:
-            session = zenoh.open(make_config(connect=[endpoint], connect_timeout=2.0))
+            session = zenoh.open(
+                make_config(connect=[endpoint], connect_timeout=2.0, secure=secure)
+            )
             if not alive_instances(session, "planner", timeout=2.0):
                 session.close()
                 session = None
         except zenoh.ZError:
             session = None
         if session is None:
-            endpoint = f"tcp/127.0.0.1:{free_port()}"
+            endpoint = f"{'tls/localhost' if secure else 'tcp/127.0.0.1'}:{free_port()}"
             log_dir = tempfile.mkdtemp(prefix="grasp-bench-")
             log.info(
                 "no planner alive: starting a local stack on %s (logs in %s)", endpoint, log_dir
@@ -143,11 +145,13 @@ def bench_pick(args: argparse.Namespace) -> dict:
                 {"sim": ["--pace", "fast", "--rate", "5"]},
                 start_router=True,
                 log_dir=log_dir,
+                secure=str(secure) if secure else None,
             )
             stack.start(timeout=120)
-            session = zenoh.open(make_config(connect=[endpoint], connect_timeout=10))
+            session = zenoh.open(make_config(connect=[endpoint], connect_timeout=10, secure=secure))
         out = _episodes(session, args)
         out["stack"] = "started" if stack else f"existing ({endpoint})"
+        out["secure"] = bool(secure)
         return out
     except BusError:
         raise

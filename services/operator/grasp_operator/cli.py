@@ -15,7 +15,7 @@ import time
 
 import zenoh
 
-from grasp_bus import keys
+from grasp_bus import keys, security
 from grasp_bus.client import call_retry
 from grasp_bus.config import add_zenoh_args, config_from_args
 from grasp_bus.errors import BusError, ErrorCode
@@ -35,6 +35,7 @@ from grasp_bus.messages import (
     SceneReply,
 )
 from grasp_bus.presence import declare_client_token
+from grasp_operator.certs import add_parser as add_certs_parser
 from grasp_operator.status import StatusFailed, UsageError, cmd_status, print_status
 from grasp_robotics.crops import square_crop
 from grasp_robotics.images import image_to_array
@@ -306,6 +307,7 @@ def build_parser() -> argparse.ArgumentParser:
     b.add_argument("--no-progress", action="store_true")
     add_fault_args(b.add_argument_group("faults (grasp bench faults)"))
     b.set_defaults(fn=cmd_bench)
+    add_certs_parser(sub)
     for sp in sub.choices.values():  # `grasp pick toroid --json` works as well as `grasp --json`
         sp.add_argument(
             "--json", action="store_true", default=argparse.SUPPRESS, help="print JSON only"
@@ -340,17 +342,30 @@ def main(argv: list[str] | None = None) -> int:
     return code
 
 
+def _open(args: argparse.Namespace) -> zenoh.Session | None:
+    """The CLI's session, or None after saying why the router cannot be reached."""
+    try:
+        return zenoh.open(config_from_args(args))
+    except zenoh.ZError as err:
+        hint = ""
+        if security.secure_dir(args.secure):
+            hint = (
+                f" (secure mode as {args.identity or 'operator'}: is the router in secure "
+                "mode, and are its certificates and passwords from the same `grasp certs` run?)"
+            )
+        print(f"grasp: cannot reach the zenoh router: {err}{hint}", file=sys.stderr)
+        return None
+
+
 def _main(argv: list[str] | None) -> int:
     args = build_parser().parse_args(argv)
     if args.connect_timeout is None:
         args.connect_timeout = args.timeout
     t0 = time.monotonic()
     session = None
-    if args.cmd != "bench":  # bench manages its own session (and maybe a stack)
-        try:
-            session = zenoh.open(config_from_args(args))
-        except zenoh.ZError as err:
-            print(f"grasp: cannot reach the zenoh router: {err}", file=sys.stderr)
+    if args.cmd not in ("bench", "certs"):  # bench manages its own session (and maybe a stack)
+        session = _open(args)
+        if session is None:
             return EXIT_NO_BUS
     try:
         result = args.fn(args) if session is None else args.fn(session, args)
