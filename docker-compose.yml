@@ -19,6 +19,13 @@ x-service: &service
     GRASP_LOG_LEVEL: INFO
 
 services:
+  grasp-base:
+    # the shared heavy layer (torch, mujoco, zenoh, ...): build it first,
+    #   docker compose build grasp-base && docker compose build
+    build: {context: ., dockerfile: docker/base.Dockerfile}
+    image: zgrasp/base:0.1.0
+    profiles: ["build"]
+
   zenoh:
     image: eclipse/zenoh:1.10.2
     command: ["--no-multicast-scouting", "-l", "tcp/0.0.0.0:7447"]

@@ -1,15 +1,15 @@
 # grasp-operator: the `grasp` CLI, e.g. `docker compose run --rm grasp-operator status`.
-# Build from the repository root: docker build -f services/operator/Dockerfile .
-FROM python:3.11-slim
-RUN apt-get update && apt-get install -y --no-install-recommends libglib2.0-0 \
- && rm -rf /var/lib/apt/lists/*
-ENV PYTHONUNBUFFERED=1 GRASP_ZENOH_CONNECT=tcp/zenoh:7447
-WORKDIR /app
-COPY requirements.txt ./
+# Build from the repository root (after docker/base.Dockerfile):
+#   docker build -f services/operator/Dockerfile -t zgrasp/grasp-operator:0.1.0 .
+ARG BASE_IMAGE=zgrasp/base:0.1.0
+FROM ${BASE_IMAGE}
+ENV GRASP_ZENOH_CONNECT=tcp/zenoh:7447
 COPY services/bus /app/services/bus
 COPY services/robotics /app/services/robotics
 COPY services/operator /app/services/operator
-# each package with the dependencies its own pyproject declares, pinned by requirements.txt
-RUN pip install --no-cache-dir -c requirements.txt /app/services/bus /app/services/robotics /app/services/operator
+# each package with the dependencies its own pyproject declares (already in the base layer),
+# pinned by requirements.txt
+RUN pip install -c /opt/requirements.txt /app/services/bus /app/services/robotics /app/services/operator && rm -rf /app/services/*/build
+USER grasp
 WORKDIR /work
 ENTRYPOINT ["grasp"]

@@ -1,15 +1,16 @@
-# grasp-sim: MuJoCo renders headless through EGL (Mesa's software renderer, no GPU needed).
-# Build from the repository root: docker build -f services/sim/Dockerfile .
-FROM python:3.11-slim
-RUN apt-get update \
- && apt-get install -y --no-install-recommends libegl1 libegl-mesa0 libgl1 libgles2 libglib2.0-0 \
- && rm -rf /var/lib/apt/lists/*
-ENV MUJOCO_GL=egl PYTHONUNBUFFERED=1 GRASP_ZENOH_CONNECT=tcp/zenoh:7447
-WORKDIR /app
-COPY requirements.txt ./
+# grasp-sim: MuJoCo, rendering headless through EGL (Mesa's software renderer, no GPU).
+# Build from the repository root (after docker/base.Dockerfile):
+#   docker build -f services/sim/Dockerfile -t zgrasp/grasp-sim:0.1.0 .
+ARG BASE_IMAGE=zgrasp/base:0.1.0
+FROM ${BASE_IMAGE}
+ENV GRASP_ZENOH_CONNECT=tcp/zenoh:7447
 COPY services/bus /app/services/bus
 COPY services/robotics /app/services/robotics
 COPY services/sim /app/services/sim
-# each package with the dependencies its own pyproject declares, pinned by requirements.txt
-RUN pip install --no-cache-dir -c requirements.txt /app/services/bus /app/services/robotics /app/services/sim
+# each package with the dependencies its own pyproject declares (already in the base layer),
+# pinned by requirements.txt
+RUN pip install -c /opt/requirements.txt /app/services/bus /app/services/robotics /app/services/sim && rm -rf /app/services/*/build
+USER grasp
+HEALTHCHECK --interval=10s --timeout=8s --start-period=60s --retries=3 \
+  CMD ["python", "-m", "grasp_bus.healthcheck", "sim"]
 ENTRYPOINT ["grasp-sim"]

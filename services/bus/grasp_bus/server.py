@@ -11,6 +11,7 @@ must not overlap take their own locks.
 
 from __future__ import annotations
 
+import contextlib
 import logging
 import os
 import signal
@@ -32,6 +33,7 @@ from grasp_bus.messages import ErrorReply, HealthReply, HealthRequest, decode, e
 log = logging.getLogger(__name__)
 
 DEFAULT_MAX_PAYLOAD = limits.DEFAULT_REQUEST
+INSTANCE_FILE_ENV = "GRASP_INSTANCE_FILE"  # where a service writes "<name> <instance>" (images)
 
 
 @dataclass
@@ -70,6 +72,10 @@ class Service:
         ]
         self._token = session.liveliness().declare_token(keys.alive(name, self.instance))
         log.info("grasp-%s serving %s (instance %s)", name, keys.service_space(name), self.instance)
+        instance_file = os.environ.get(INSTANCE_FILE_ENV)
+        if instance_file:
+            with contextlib.suppress(OSError), open(instance_file, "w") as f:  # HEALTHCHECK
+                f.write(f"{name} {self.instance}\n")
 
     @property
     def token_key(self) -> str:

@@ -1,0 +1,11 @@
+# The project's own Zenoh router (grasp_bus.router) as an image, for machines that cannot
+# pull eclipse/zenoh (docker-compose.local.yml uses it; users get the official one).
+#   docker build -f docker/router.Dockerfile -t zgrasp/router:0.1.0 .
+ARG BASE_IMAGE=zgrasp/base:0.1.0
+FROM ${BASE_IMAGE}
+COPY services/bus /app/services/bus
+RUN pip install -c /opt/requirements.txt /app/services/bus
+USER grasp
+HEALTHCHECK --interval=10s --timeout=8s --start-period=20s --retries=3 \
+  CMD ["python", "-m", "grasp_bus.healthcheck", "router"]
+ENTRYPOINT ["grasp-router"]

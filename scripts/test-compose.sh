@@ -1,0 +1,207 @@
+#!/usr/bin/env bash
+# The compose test: build every image and run the project's docker-compose.yml for real.
+#
+# No Docker engine runs on our CI machines, so this drives Debian's podman (runc, cgroupfs)
+# through its Docker-compatible API socket with Debian's docker-compose. docker-compose.local.yml
+# only swaps in what such a machine cannot pull (the router image, built from the project's
+# own router); the base image comes from Debian packages (mmdebstrap) and pip finds torch in
+# this machine's local index, both through build arguments (docker/base.Dockerfile).
+#
+# Checks: up and healthy; `grasp status`, `snapshot` and a pick of each object from the
+# operator container; the detector swapped for the classic one; the detector crashed (its
+# process SIGKILLed from the host) and brought back by the restart policy; two detector
+# replicas; `down` within 10 s with no container killed. Last line: a JSON summary.
+# Everything runs on container networks this test creates; it stops only what it started.
+set -euo pipefail
+cd "$(dirname "$0")/.."
+ROOT=$PWD
+CACHE=${GRASP_COMPOSE_CACHE:-$HOME/.cache/zgrasp-compose}
+RUN=$(mktemp -d /tmp/zgrasp-compose.XXXXXX)
+PROJECT=zgrasp-test-$$
+mkdir -p "$CACHE"
+log() { echo "test-compose: $*" >&2; }
+now() { date +%s.%N; }
+since() { python3 -c "print(round($(now) - $1, 1))"; }
+
+# --- what it needs --------------------------------------------------------------------------
+need=()
+for pkg in podman runc mmdebstrap docker-compose containernetworking-plugins \
+  golang-github-containernetworking-plugin-dnsname; do
+  dpkg -s "$pkg" >/dev/null 2>&1 || need+=("$pkg")
+done
+if [ ${#need[@]} -gt 0 ]; then
+  log "installing ${need[*]}"
+  apt-get update -q >/dev/null
+  DEBIAN_FRONTEND=noninteractive apt-get install -y -q --no-install-recommends "${need[@]}" >/dev/null
+fi
+# runc (crun fails on hybrid cgroups here) and rlimits within this shell's hard limits
+nofile=$(ulimit -Hn); nproc=$(ulimit -Hu)
+[ "$nofile" = unlimited ] && nofile=65536
+[ "$nproc" = unlimited ] && nproc=16384
+[ "$nofile" -gt 16384 ] && nofile=16384
+[ "$nproc" -gt 16384 ] && nproc=16384
+cat >"$RUN/containers.conf" <<EOF
+[containers]
+default_ulimits = ["nofile=$nofile:$nofile", "nproc=$nproc:$nproc"]
+[engine]
+runtime = "runc"
+cgroup_manager = "cgroupfs"
+events_logger = "file"
+EOF
+export CONTAINERS_CONF=$RUN/containers.conf
+
+# --- images ---------------------------------------------------------------------------------
+t_build=$(now)
+if ! podman image exists zgrasp/debian-python:bookworm; then
+  log "base rootfs from Debian packages (mmdebstrap)"
+  mmdebstrap --quiet --variant=minbase \
+    --include=python3,python3-venv,python3-pip,ca-certificates,libegl1,libegl-mesa0,libgl1,libgles2,libglib2.0-0,procps \
+    bookworm "$CACHE/rootfs.tar"
+  podman import --quiet --change 'CMD ["/bin/bash"]' "$CACHE/rootfs.tar" zgrasp/debian-python:bookworm >/dev/null
+  rm -f "$CACHE/rootfs.tar"
+fi
+# where this machine's pip finds torch (pip config), mounted read-only into the build
+mounts=(); pipargs=""
+for d in /opt/pypi /opt/pypi-more /opt/wheels; do
+  [ -d "$d" ] && mounts+=(-v "$d:$d:ro")
+done
+[ -d /opt/pypi/simple ] && pipargs="--extra-index-url file:///opt/pypi/simple"
+[ -d /opt/wheels ] && pipargs="$pipargs --find-links /opt/wheels"
+torch_index=https://download.pytorch.org/whl/cpu
+[ -d /opt/pypi-more/simple/torch ] && torch_index=file:///opt/pypi-more/simple
+ca=/etc/ssl/certs/ca-certificates.crt
+build() {  # build FILE TAG [extra podman args]
+  local file=$1 tag=$2; shift 2
+  log "building $tag"
+  podman build --quiet --format docker -f "$file" -t "$tag" "$@" . >"$RUN/build-${tag//[\/:]/_}.log" 2>&1 || {
+    tail -30 "$RUN/build-${tag//[\/:]/_}.log" >&2; return 1; }
+}
+build docker/base.Dockerfile zgrasp/base:0.1.0 \
+  --build-arg BASE=zgrasp/debian-python:bookworm --build-arg "TORCH_INDEX_URL=$torch_index" \
+  --build-arg "PIP_EXTRA_ARGS=$pipargs" --build-arg "PIP_CERT=$ca" -v "$ca:$ca:ro" "${mounts[@]}"
+build docker/router.Dockerfile zgrasp/router:0.1.0
+for s in sim detector angle planner operator; do
+  build "services/$s/Dockerfile" "zgrasp/grasp-$s:0.1.0"
+done
+build_s=$(since "$t_build")
+
+# --- the engine's Docker API ----------------------------------------------------------------
+podman system service --time=0 "unix://$RUN/podman.sock" >"$RUN/podman-service.log" 2>&1 &
+SERVICE_PID=$!
+export DOCKER_HOST=unix://$RUN/podman.sock COMPOSE_PROJECT_NAME=$PROJECT
+for _ in $(seq 100); do [ -S "$RUN/podman.sock" ] && break; sleep 0.1; done
+compose() { docker-compose -f docker-compose.yml -f docker-compose.local.yml "$@"; }
+cleanup() {
+  compose --profile classic --profile cli down --timeout 10 >/dev/null 2>&1 || true
+  kill "$SERVICE_PID" 2>/dev/null || true
+  wait "$SERVICE_PID" 2>/dev/null || true
+  rm -rf "$RUN"
+}
+trap cleanup EXIT
+ctrs() { podman ps -q --filter "label=com.docker.compose.project=$PROJECT" "$@"; }
+ctr_of() { podman ps -q --filter "label=com.docker.compose.project=$PROJECT" \
+  --filter "label=com.docker.compose.service=$1"; }
+wait_healthy() {  # every running container of the project healthy, within $1 s
+  local deadline=$(( $(date +%s) + $1 )) c ok
+  while :; do
+    ok=1
+    for c in $(ctrs); do podman healthcheck run "$c" >/dev/null 2>&1 || ok=0; done
+    [ "$ok" = 1 ] && [ -n "$(ctrs)" ] && return 0
+    [ "$(date +%s)" -gt "$deadline" ] && { log "not healthy after $1 s"; podman ps -a >&2; return 1; }
+    sleep 2
+  done
+}
+grasp() { compose run --rm -T grasp-operator "$@"; }
+pick() { grasp --json pick "$1" --no-place 2>>"$RUN/picks.err" | tail -1 |
+  python3 -c "import json,sys; d=json.load(sys.stdin); print('true' if d.get('success') else 'false')"; }
+
+# --- up, status, snapshot, picks ------------------------------------------------------------
+mkdir -p out/compose && chmod 0777 out/compose  # the operator image runs as uid 10001
+t_up=$(now)
+compose up -d --no-build >&2
+wait_healthy 240
+up_s=$(since "$t_up")
+grasp status >&2
+grasp snapshot /work/out/compose/frame.png >&2
+[ -s out/compose/frame.png ]
+declare -A picks
+i=0
+for obj in cylinder parallelepiped toroid; do
+  grasp reset --seed $((7100 + i)) >/dev/null
+  picks[$obj]=$(pick "$obj"); i=$((i + 1))
+  log "pick $obj: ${picks[$obj]}"
+done
+
+# --- swap the detector for the classic one, as the README says --------------------------------
+compose stop grasp-detector >&2
+compose --profile classic up -d --no-build grasp-detector-classic >&2
+wait_healthy 120
+grasp reset --seed 7200 >/dev/null
+swap_ok=$(pick toroid)
+compose --profile classic stop grasp-detector-classic >&2
+compose --profile classic rm -f grasp-detector-classic >&2
+compose up -d --no-build grasp-detector >&2
+wait_healthy 120
+
+# --- a crash: the detector's process killed from the host; the restart policy brings it back -
+det=$(ctr_of grasp-detector)
+restarts0=$(podman inspect -f '{{.RestartCount}}' "$det")
+kill -9 "$(podman inspect -f '{{.State.Pid}}' "$det")"
+restart_ok=false
+for _ in $(seq 90); do
+  sleep 2
+  r=$(podman inspect -f '{{.RestartCount}}' "$det" 2>/dev/null || echo 0)
+  if [ "$r" -gt "$restarts0" ] && podman healthcheck run "$det" >/dev/null 2>&1; then
+    grasp reset --seed 7300 >/dev/null
+    restart_ok=$(pick cylinder)
+    break
+  fi
+done
+log "restart after a crash: $restart_ok"
+
+# --- two detector replicas --------------------------------------------------------------------
+compose up -d --no-build --scale grasp-detector=2 >&2
+wait_healthy 120
+replicas_ok=true
+for k in 0 1; do
+  grasp reset --seed $((7400 + k)) >/dev/null
+  [ "$(pick parallelepiped)" = true ] || replicas_ok=false
+done
+n_det=$(ctr_of grasp-detector | wc -l)
+[ "$n_det" = 2 ] || replicas_ok=false
+
+# --- down: within 10 s of SIGTERM, none killed ------------------------------------------------
+ids=$(ctrs)
+t_down=$(now)
+compose stop --timeout 10 >&2
+down_s=$(since "$t_down")
+killed=0
+for c in $ids; do
+  code=$(podman inspect -f '{{.State.ExitCode}}' "$c")
+  name=$(podman inspect -f '{{.Name}}' "$c")
+  log "$name exited with $code"
+  [ "$code" = 137 ] && killed=$((killed + 1))
+done
+compose down --timeout 10 >&2
+left=$(ctrs -a | wc -l)
+
+sizes=$(for t in base router grasp-sim grasp-detector grasp-angle grasp-planner grasp-operator; do
+  img=zgrasp/$t:0.1.0
+  printf '"%s": %s,' "$t" "$(podman image inspect -f '{{.Size}}' "$img" | python3 -c 'import sys; print(round(int(sys.stdin.read())/1e6))')"
+done)
+python3 - "$build_s" "$up_s" "$down_s" "$swap_ok" "$restart_ok" "$replicas_ok" "$killed" "$left" \
+  "${picks[cylinder]}" "${picks[parallelepiped]}" "${picks[toroid]}" "{${sizes%,}}" <<'EOF'
+import json, sys
+a = sys.argv[1:]
+picks = {"cylinder": a[8] == "true", "parallelepiped": a[9] == "true", "toroid": a[10] == "true"}
+out = {
+    "images": json.loads(a[11]),
+    "build_s": float(a[0]), "up_s": float(a[1]), "picks": picks,
+    "swap_ok": a[3] == "true", "restart_ok": a[4] == "true", "replicas_ok": a[5] == "true",
+    "down_s": float(a[2]), "killed": int(a[6]), "left_running": int(a[7]),
+}
+ok = (all(picks.values()) and out["swap_ok"] and out["restart_ok"] and out["replicas_ok"]
+      and out["down_s"] < 10 and out["killed"] == 0 and out["left_running"] == 0)
+print(json.dumps({"ok": ok, **out}))
+sys.exit(0 if ok else 1)
+EOF

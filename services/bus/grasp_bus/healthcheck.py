@@ -1,0 +1,47 @@
+"""``python -m grasp_bus.healthcheck [SERVICE]``: the container HEALTHCHECK of a zgrasp image.
+
+Healthy means this container's own instance answers its ``health`` query within 5 s: the
+instance id is the one the service wrote to ``$GRASP_INSTANCE_FILE`` when it started (so a
+replica's health is its own, not a sibling's). Exit 0 healthy, 1 not, with the reason.
+"""
+
+from __future__ import annotations
+
+import os
+import sys
+from pathlib import Path
+
+import zenoh
+
+from grasp_bus import keys
+from grasp_bus.client import call
+from grasp_bus.config import make_config
+from grasp_bus.errors import BusError
+from grasp_bus.messages import HealthReply
+from grasp_bus.server import INSTANCE_FILE_ENV
+
+
+def main(argv: list[str] | None = None) -> int:
+    """Ask this container's service instance for its health."""
+    argv = sys.argv[1:] if argv is None else argv
+    path = os.environ.get(INSTANCE_FILE_ENV, "/tmp/grasp-instance")
+    try:
+        name, instance = Path(path).read_text().split()
+    except (OSError, ValueError):
+        print(f"unhealthy: no instance file {path} yet (still starting?)", file=sys.stderr)
+        return 1
+    if argv and argv[0] != name:
+        print(f"unhealthy: {path} names {name}, not {argv[0]}", file=sys.stderr)
+        return 1
+    try:
+        with zenoh.open(make_config(connect_timeout=3, process=name)) as s:
+            h = call(s, keys.instance_key(name, instance, keys.HEALTH), None, HealthReply, 5.0)
+    except (BusError, zenoh.ZError, ValueError, OSError) as err:
+        print(f"unhealthy: grasp-{name} {instance}: {err}", file=sys.stderr)
+        return 1
+    print(f"healthy: grasp-{name} {instance} ({h.uptime_s:.0f} s up)")
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
