@@ -4,7 +4,7 @@
 ARG BASE_IMAGE=zgrasp/base:0.1.0
 FROM ${BASE_IMAGE}
 COPY services/bus /app/services/bus
-RUN pip install -c /opt/requirements.txt /app/services/bus
+RUN pip install --no-build-isolation -c /opt/requirements.txt /app/services/bus
 USER grasp
 HEALTHCHECK --interval=10s --timeout=8s --start-period=20s --retries=3 \
   CMD ["python", "-m", "grasp_bus.healthcheck", "router"]

@@ -8,8 +8,8 @@ COPY services/bus /app/services/bus
 COPY services/robotics /app/services/robotics
 COPY services/operator /app/services/operator
 # each package with the dependencies its own pyproject declares (already in the base layer),
-# pinned by requirements.txt
-RUN pip install -c /opt/requirements.txt /app/services/bus /app/services/robotics /app/services/operator && rm -rf /app/services/*/build
+# pinned by requirements.txt; built with the base layer's setuptools (no index needed)
+RUN pip install --no-build-isolation -c /opt/requirements.txt /app/services/bus /app/services/robotics /app/services/operator && rm -rf /app/services/*/build
 USER grasp
 WORKDIR /work
 ENTRYPOINT ["grasp"]
