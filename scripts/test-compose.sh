@@ -122,6 +122,10 @@ compose up -d --no-build >&2
 wait_healthy 240
 up_s=$(since "$t_up")
 grasp status >&2
+# the operator image runs every `grasp` command: each one's code imports, certs runs offline
+compose run --rm -T --entrypoint python grasp-operator -c "import grasp_operator.acquire, \
+grasp_operator.bench, grasp_operator.faults, grasp_operator.certs, grasp_angle.train" >&2
+grasp certs --out /tmp/certs >/dev/null
 grasp snapshot /work/out/compose/frame.png >&2
 [ -s out/compose/frame.png ]
 declare -A picks

@@ -7,9 +7,11 @@ ENV GRASP_ZENOH_CONNECT=tcp/zenoh:7447
 COPY services/bus /app/services/bus
 COPY services/robotics /app/services/robotics
 COPY services/operator /app/services/operator
+# grasp retrain-angle runs grasp_angle.train (torch is in the base layer already)
+COPY services/angle /app/services/angle
 # each package with the dependencies its own pyproject declares (already in the base layer),
 # pinned by requirements.txt; built with the base layer's setuptools (no index needed)
-RUN pip install --no-build-isolation -c /opt/requirements.txt /app/services/bus /app/services/robotics /app/services/operator && rm -rf /app/services/*/build
+RUN pip install --no-build-isolation -c /opt/requirements.txt /app/services/bus /app/services/robotics /app/services/angle /app/services/operator && rm -rf /app/services/*/build
 USER grasp
 WORKDIR /work
 ENTRYPOINT ["grasp"]
