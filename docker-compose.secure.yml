@@ -16,6 +16,9 @@ services:
   zenoh:
     command: ["-c", "/certs/zenohd.json5"]
     volumes: ["${GRASP_CERTS:-./certs}:/certs:ro"]
+    environment:  # for images with a HEALTHCHECK (the project's router); zenohd ignores them
+      GRASP_ZENOH_CONNECT: tls/localhost:7447
+      GRASP_SECURE_DIR: /certs
 
   grasp-sim:
     environment:

@@ -10,7 +10,9 @@
 # Checks: up and healthy; `grasp status`, `snapshot` and a pick of each object from the
 # operator container; the detector swapped for the classic one; the detector crashed (its
 # process SIGKILLed from the host) and brought back by the restart policy; two detector
-# replicas; `down` within 10 s with no container killed. Last line: a JSON summary.
+# replicas; `down` within 10 s with no container killed; then docker-compose.secure.yml
+# (certificates made by the operator image): a pick, and plain TCP refused. Last line: a JSON
+# summary.
 # Everything runs on container networks this test creates; it stops only what it started.
 set -euo pipefail
 cd "$(dirname "$0")/.."
@@ -91,6 +93,7 @@ SERVICE_PID=$!
 export DOCKER_HOST=unix://$RUN/podman.sock COMPOSE_PROJECT_NAME=$PROJECT
 for _ in $(seq 100); do [ -S "$RUN/podman.sock" ] && break; sleep 0.1; done
 compose() { docker-compose -f docker-compose.yml -f docker-compose.local.yml "$@"; }
+# (scompose adds docker-compose.secure.yml after these, so its router command wins)
 cleanup() {
   compose --profile classic --profile cli down --timeout 10 >/dev/null 2>&1 || true
   kill "$SERVICE_PID" 2>/dev/null || true
@@ -189,12 +192,35 @@ done
 compose down --timeout 10 >&2
 left=$(ctrs -a | wc -l)
 
+# --- secure mode in containers: docker-compose.secure.yml with certificates from the image ---
+certs=$RUN/certs
+mkdir -p "$certs" && chown 10001 "$certs"  # the images' user owns its 0600 keys
+podman run --rm -v "$certs:/certs" zgrasp/grasp-operator:0.1.0 certs --out /certs >/dev/null
+export GRASP_CERTS=$certs
+scompose() { compose -f docker-compose.secure.yml "$@"; }
+scompose up -d --no-build >&2
+secure_ok=false; plain_refused=false
+if wait_healthy 240; then
+  scompose run --rm -T grasp-operator status >&2
+  scompose run --rm -T grasp-operator reset --seed 7500 >/dev/null
+  r=$(scompose run --rm -T grasp-operator --json pick toroid --no-place 2>>"$RUN/picks.err" | tail -1)
+  secure_ok=$(echo "$r" | python3 -c "import json,sys; print('true' if json.load(sys.stdin).get('success') else 'false')")
+  # plain TCP to the secure router is refused (exit 3: the bus did not answer)
+  code=0
+  scompose run --rm -T -e GRASP_SECURE_DIR= -e GRASP_ZENOH_CONNECT=tcp/zenoh:7447 \
+    grasp-operator --connect-timeout 3 status >/dev/null 2>&1 || code=$?
+  [ "$code" = 3 ] && plain_refused=true
+fi
+log "secure pick: $secure_ok, plain TCP refused: $plain_refused"
+scompose down --timeout 10 >&2
+
 sizes=$(for t in base router grasp-sim grasp-detector grasp-angle grasp-planner grasp-operator; do
   img=zgrasp/$t:0.1.0
   printf '"%s": %s,' "$t" "$(podman image inspect -f '{{.Size}}' "$img" | python3 -c 'import sys; print(round(int(sys.stdin.read())/1e6))')"
 done)
 python3 - "$build_s" "$up_s" "$down_s" "$swap_ok" "$restart_ok" "$replicas_ok" "$killed" "$left" \
-  "${picks[cylinder]}" "${picks[parallelepiped]}" "${picks[toroid]}" "{${sizes%,}}" <<'EOF'
+  "${picks[cylinder]}" "${picks[parallelepiped]}" "${picks[toroid]}" "{${sizes%,}}" \
+  "$secure_ok" "$plain_refused" <<'EOF'
 import json, sys
 a = sys.argv[1:]
 picks = {"cylinder": a[8] == "true", "parallelepiped": a[9] == "true", "toroid": a[10] == "true"}
@@ -203,9 +229,11 @@ out = {
     "build_s": float(a[0]), "up_s": float(a[1]), "picks": picks,
     "swap_ok": a[3] == "true", "restart_ok": a[4] == "true", "replicas_ok": a[5] == "true",
     "down_s": float(a[2]), "killed": int(a[6]), "left_running": int(a[7]),
+    "secure_pick_ok": a[12] == "true", "secure_plain_tcp_refused": a[13] == "true",
 }
 ok = (all(picks.values()) and out["swap_ok"] and out["restart_ok"] and out["replicas_ok"]
-      and out["down_s"] < 10 and out["killed"] == 0 and out["left_running"] == 0)
+      and out["down_s"] < 10 and out["killed"] == 0 and out["left_running"] == 0
+      and out["secure_pick_ok"] and out["secure_plain_tcp_refused"])
 print(json.dumps({"ok": ok, **out}))
 sys.exit(0 if ok else 1)
 EOF

@@ -10,9 +10,10 @@ from __future__ import annotations
 import argparse
 import json
 import logging
+import os
 
 from grasp_bus import limits, security
-from grasp_bus.config import add_zenoh_args, config_from_args
+from grasp_bus.config import ENV_CONFIG, add_zenoh_args, config_from_args
 from grasp_bus.logs import setup_logging
 from grasp_bus.server import Service, serve_until_signal
 
@@ -27,20 +28,22 @@ def main(argv: list[str] | None = None) -> int:
     setup_logging()
     args.mode = "router"
     secure = security.secure_dir(args.secure)
-    if not args.listen:
+    config_file = args.config or os.environ.get(ENV_CONFIG)
+    if not args.listen and not config_file:  # a config file says where it listens
         args.listen = ["tls/localhost:7447" if secure else "tcp/127.0.0.1:7447"]
     conf = config_from_args(args, "router")
     conf.insert_json5("low_pass_filter", json.dumps(limits.router_filters()))
-    mode = (
-        f"secure: TLS + mTLS, user/password, access control from {secure}"
-        if secure
-        else "OPEN bus: no TLS, no authentication, no access control (development only)"
-    )
+    if secure:
+        mode = f"secure: TLS + mTLS, user/password, access control from {secure}"
+    elif config_file:
+        mode = f"transport, authentication and access control as {config_file} says"
+    else:
+        mode = "OPEN bus: no TLS, no authentication, no access control (development only)"
     return serve_until_signal(
         conf,
         lambda session: Service(session, "router", {}),
         "grasp-router",
-        "listening on " + ", ".join(args.listen) + f"; {mode}",
+        "listening on " + ", ".join(args.listen or ["the config file's endpoints"]) + f"; {mode}",
     )
 
 
