@@ -23,7 +23,7 @@ ENV PATH=/opt/venv/bin:$PATH
 COPY requirements.txt /opt/requirements.txt
 # the runtime pins (the test and lint tools are not shipped)
 RUN if [ -n "$PIP_CERT" ]; then export PIP_CERT; else unset PIP_CERT; fi \
- && grep -v -E '^(pytest|pytest-timeout|hypothesis|ruff)==' /opt/requirements.txt > /opt/runtime.txt \
+ && grep -v -E '^(pytest|pytest-timeout|hypothesis|selenium|ruff)==' /opt/requirements.txt > /opt/runtime.txt \
  && pip install --extra-index-url "$TORCH_INDEX_URL" $PIP_EXTRA_ARGS -r /opt/runtime.txt \
  && useradd --uid 10001 --create-home --shell /usr/sbin/nologin grasp
 WORKDIR /app

@@ -10,10 +10,14 @@ ldconfig -p | grep -q 'libEGL.so.1' || need_apt+=(libegl1 libegl-mesa0 libgl1 li
 if ! command -v docker-compose >/dev/null 2>&1 && [ "${GRASP_NEED_COMPOSE:-0}" = 1 ]; then
   need_apt+=(docker-compose)
 fi
+if [ "${GRASP_NEED_BROWSER:-0}" = 1 ]; then  # the console's browser test: headless Chromium
+  command -v chromium >/dev/null 2>&1 || need_apt+=(chromium)
+  command -v chromedriver >/dev/null 2>&1 || need_apt+=(chromium-driver)
+fi
 if [ ${#need_apt[@]} -gt 0 ]; then
   if [ "$(id -u)" = 0 ]; then
     echo "bootstrap: apt-get install ${need_apt[*]}"
-    apt-get update -qq && DEBIAN_FRONTEND=noninteractive apt-get install -y -qq "${need_apt[@]}" >/dev/null
+    apt-get update -qq && DEBIAN_FRONTEND=noninteractive apt-get install -y -qq --no-install-recommends "${need_apt[@]}" >/dev/null
   else
     echo "bootstrap: please install ${need_apt[*]} (needs root)" >&2
   fi

@@ -2,7 +2,7 @@
 # The test command: set up if needed, lint, validate compose, run every test.
 set -euo pipefail
 cd "$(dirname "$0")/.."
-GRASP_NEED_COMPOSE=1 bash scripts/bootstrap.sh
+GRASP_NEED_COMPOSE=1 GRASP_NEED_BROWSER=1 bash scripts/bootstrap.sh
 export MUJOCO_GL=${MUJOCO_GL:-egl}
 .venv/bin/ruff check .
 .venv/bin/ruff format --check .

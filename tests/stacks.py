@@ -44,12 +44,13 @@ class LocalStack:
         detector: str = "faster-rcnn",
         detectors: int = 1,
         secure: str | None = None,
+        sim_rate: float = 5,
     ) -> None:
         self.tmp = str(tmp)
         self.model = detector
         self.secure = secure  # a `grasp certs` directory: every process in secure mode
         self.endpoint, self.router = start_router(os.path.join(self.tmp, "router.log"), secure)
-        self.sim = self._start("grasp_sim.main", "sim", ["--rate", "5", "--pace", pace])
+        self.sim = self._start("grasp_sim.main", "sim", ["--rate", str(sim_rate), "--pace", pace])
         self.detectors = [self.start_detector() for _ in range(detectors)]
         self.angle = self._start("grasp_angle.main", "angle", [])
         self.planner = self._start("grasp_planner.main", "planner", ["--detect-timeout", "3"])

@@ -277,48 +277,6 @@ def apply(conf, creds: Credentials, router: bool) -> None:
     active_identity = creds.identity
 
 
-def zenohd_config(directory: Path, mounted_at: str, listen: str = "tls/0.0.0.0:7447") -> dict:
-    """The official router's (zenohd's) whole config for secure compose.
-
-    Paths point where compose mounts the directory (``mounted_at``); everything else is what
-    grasp_bus.router sets: TLS only with mTLS, user/password, default-deny access control,
-    the per-key size filters, the 3 s lease and no shared memory.
-    """
-    from grasp_bus import config, limits
-
-    at = mounted_at.rstrip("/")
-    acl_path = directory / ACL_FILE
-    acl = json.loads(acl_path.read_text()) if acl_path.is_file() else access_control()
-    return {
-        "mode": "router",
-        "listen": {"endpoints": [listen]},
-        "scouting": {"multicast": {"enabled": False}},
-        "transport": {
-            "link": {
-                "protocols": ["tls"],
-                "tls": {
-                    "root_ca_certificate": f"{at}/ca.pem",
-                    "listen_certificate": f"{at}/router.pem",
-                    "listen_private_key": f"{at}/router.key",
-                    "enable_mtls": True,
-                },
-                "tx": {"lease": config.LEASE_MS, "keep_alive": config.KEEP_ALIVE},
-                "rx": {"max_message_size": limits.ROUTER_MAX_MESSAGE},
-            },
-            "auth": {
-                "usrpwd": {
-                    "user": "router",
-                    "password": Credentials(directory, "router").password(),
-                    "dictionary_file": f"{at}/{USRPWD_FILE}",
-                }
-            },
-            "shared_memory": {"enabled": False},
-        },
-        "access_control": acl,
-        "low_pass_filter": limits.router_filters(),
-    }
-
-
 def main() -> int:
     """Print the default identities' access-control rules (docs/access_control.json5)."""
     print(json.dumps(access_control(), indent=2))

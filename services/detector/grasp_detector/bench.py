@@ -155,6 +155,26 @@ def queries(session: zenoh.Session, frame: Frame, seconds: float) -> dict:
     }
 
 
+def _frames(s, endpoint: str, tmp: str, secure, started: list, names: list[str]) -> list[Frame]:
+    """One frame from a running sim, or four scenes from a sim this bench starts and stops."""
+    own_sim = not alive_instances(s, "sim")
+    if own_sim:
+        sim = start_service(
+            "grasp_sim.main", endpoint, "sim", ["--rate", "0", "--pace", "fast"], tmp, secure=secure
+        )
+        started.append(("sim", sim))
+    frames = [call_retry(s, keys.SIM_CAPTURE, CaptureRequest(), Frame, timeout=10.0)]
+    if own_sim:  # more scenes to replay, then free the CPU the renderer takes
+        from grasp_bus.messages import ResetRequest, SceneReply
+
+        for seed in (11, 12, 13):
+            call_retry(s, keys.SIM_RESET, ResetRequest(seed=seed), SceneReply)
+            frames.append(call_retry(s, keys.SIM_CAPTURE, CaptureRequest(), Frame))
+        started.pop()[1].stop()
+        names.append("sim (captured frames, then stopped)")
+    return frames
+
+
 def main(argv: list[str] | None = None) -> int:
     """CLI entry point."""
     p = argparse.ArgumentParser(
@@ -190,33 +210,8 @@ def main(argv: list[str] | None = None) -> int:
             names.append("router")
         conf = make_config(connect=[endpoint], connect_timeout=10, secure=args.secure)
         with zenoh.open(conf) as s:
-            own_sim = not alive_instances(s, "sim")
-            if own_sim:
-                started.append(
-                    (
-                        "sim",
-                        start_service(
-                            "grasp_sim.main",
-                            endpoint,
-                            "sim",
-                            ["--rate", "0", "--pace", "fast"],
-                            tmp,
-                            secure=args.secure,
-                        ),
-                    )
-                )
-            frames = [
-                call_retry(s, keys.SIM_CAPTURE, CaptureRequest(), Frame, timeout=10.0)
-                for _ in range(1)
-            ]
-            if own_sim:  # more scenes to replay, then free the CPU the renderer takes
-                from grasp_bus.messages import ResetRequest, SceneReply
-
-                for seed in (11, 12, 13):
-                    call_retry(s, keys.SIM_RESET, ResetRequest(seed=seed), SceneReply)
-                    frames.append(call_retry(s, keys.SIM_CAPTURE, CaptureRequest(), Frame))
-                started.pop()[1].stop()
-                names.append("sim (captured frames, then stopped)")
+            frames = _frames(s, endpoint, tmp, args.secure, started, names)
+            own_sim = len(frames) > 1
             images = [image_to_array(f.image).copy() for f in frames]
             out["in_process"] = in_process(
                 args.model, args.weights, images, args.iterations, args.verifier

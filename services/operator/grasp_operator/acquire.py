@@ -17,7 +17,9 @@ import math
 import os
 import subprocess
 import sys
+import threading
 import time
+from collections.abc import Callable
 from pathlib import Path
 
 import cv2
@@ -42,8 +44,34 @@ from grasp_robotics.crops import binarize, image_angle_deg, square_crop
 from grasp_robotics.images import image_to_array
 
 
-def acquire(session: zenoh.Session, args: argparse.Namespace) -> dict:
-    """Collect ``args.n`` detector crops of the parallelepiped with true angles."""
+def _save_crop(
+    out: Path, i: int, frame: Frame, box: list[float], yaw: float, seed: int, test: bool
+) -> dict:
+    """Write crop ``i`` (rgb and binary) and return its label row, angle from ground truth."""
+    rot = np.asarray(frame.camera.rotation).reshape(3, 3)
+    angle = image_angle_deg(np.array([math.cos(yaw), math.sin(yaw), 0.0]), rot)
+    crop = square_crop(image_to_array(frame.image), box)
+    name = f"{i:05d}.png"
+    cv2.imwrite(str(out / "rgb" / name), cv2.cvtColor(crop, cv2.COLOR_RGB2BGR))
+    cv2.imwrite(str(out / "binary" / name), binarize(crop))
+    return {
+        "file": name,
+        "angle_deg": round(angle, 4),
+        "scene_seed": seed,
+        "split": "test" if test else "train",
+        "box": [round(v, 1) for v in box],
+    }
+
+
+def acquire(
+    session: zenoh.Session,
+    args: argparse.Namespace,
+    on_progress: Callable[[int, int], None] | None = None,
+) -> dict:
+    """Collect ``args.n`` detector crops of the parallelepiped with true angles.
+
+    ``on_progress(done, total)`` is called after every crop (the console's progress bar).
+    """
     from tqdm import tqdm
 
     out = Path(args.out)
@@ -81,23 +109,11 @@ def acquire(session: zenoh.Session, args: argparse.Namespace) -> dict:
         box = max(boxes, key=lambda d: d.score).box
         truth = call_retry(session, keys.SIM_TRUTH, None, TruthReply, timeout=args.timeout)
         obj = next(o for o in truth.objects if o.name == "parallelepiped")
-        rot = np.asarray(frame.camera.rotation).reshape(3, 3)
-        angle = image_angle_deg(np.array([math.cos(obj.yaw), math.sin(obj.yaw), 0.0]), rot)
-        crop = square_crop(image_to_array(frame.image), box)
         i = len(rows)
-        name = f"{i:05d}.png"
-        cv2.imwrite(str(out / "rgb" / name), cv2.cvtColor(crop, cv2.COLOR_RGB2BGR))
-        cv2.imwrite(str(out / "binary" / name), binarize(crop))
-        rows.append(
-            {
-                "file": name,
-                "angle_deg": round(angle, 4),
-                "scene_seed": seed,
-                "split": "test" if i >= args.n - args.test else "train",
-                "box": [round(v, 1) for v in box],
-            }
-        )
+        rows.append(_save_crop(out, i, frame, box, obj.yaw, seed, i >= args.n - args.test))
         bar.update(1)
+        if on_progress:
+            on_progress(len(rows), args.n)
     bar.close()
     labels = {
         "seed": args.seed,
@@ -118,8 +134,32 @@ def acquire(session: zenoh.Session, args: argparse.Namespace) -> dict:
     }
 
 
-def retrain(session: zenoh.Session, args: argparse.Namespace) -> dict:
-    """Train the angle network on acquired data and hot-reload the angle service with it."""
+def _train(
+    cmd: list[str], run: Path, epochs: int, on_progress: Callable[[int, int], None] | None
+) -> subprocess.CompletedProcess:
+    """Run the training command; report the epochs it has logged every half second."""
+    log_path = run / "log.jsonl"
+    with subprocess.Popen(cmd, stdout=subprocess.PIPE, text=True, env=os.environ.copy()) as p:
+        out: list[str] = []
+        reader = threading.Thread(target=lambda: out.extend(p.stdout), daemon=True)
+        reader.start()
+        while p.poll() is None:
+            time.sleep(0.5)
+            if on_progress and log_path.is_file():
+                on_progress(min(epochs, len(log_path.read_text().splitlines())), epochs)
+        reader.join(timeout=5)
+    return subprocess.CompletedProcess(cmd, p.returncode, "".join(out), None)
+
+
+def retrain(
+    session: zenoh.Session,
+    args: argparse.Namespace,
+    on_progress: Callable[[int, int], None] | None = None,
+) -> dict:
+    """Train the angle network on acquired data and hot-reload the angle service with it.
+
+    ``on_progress(epochs_done, epochs)`` follows the run's log.jsonl while it trains.
+    """
     run = Path(args.out).resolve()
     weights = run / f"retrained_{args.input}.pt"
     cmd = [
@@ -140,7 +180,7 @@ def retrain(session: zenoh.Session, args: argparse.Namespace) -> dict:
     if args.max_minutes:
         cmd += ["--max-minutes", str(args.max_minutes)]
     t0 = time.monotonic()
-    proc = subprocess.run(cmd, stdout=subprocess.PIPE, text=True, env=os.environ.copy())
+    proc = _train(cmd, run, args.epochs, on_progress)
     if proc.returncode != 0:
         raise BusError(
             ErrorCode.FAILED, f"training failed (exit {proc.returncode}): {' '.join(cmd)}"

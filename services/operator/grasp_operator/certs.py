@@ -25,7 +25,7 @@ import os
 import secrets
 from pathlib import Path
 
-from grasp_bus import security
+from grasp_bus import config, limits, security
 from grasp_operator.status import UsageError
 
 ZENOHD_FILE = "zenohd.json5"  # the official router's config for secure compose
@@ -97,6 +97,46 @@ def _certificate(cn: str, key, issuer, issuer_key, ca: bool, hosts: list[str], d
     return b.sign(issuer_key, hashes.SHA256())
 
 
+def zenohd_config(directory: Path, mounted_at: str, listen: str = "tls/0.0.0.0:7447") -> dict:
+    """The official router's (zenohd's) whole config for secure compose.
+
+    Paths point where compose mounts the directory (``mounted_at``); everything else is what
+    grasp_bus.router sets: TLS only with mTLS, user/password, default-deny access control,
+    the per-key size filters, the 3 s lease and no shared memory.
+    """
+    at = mounted_at.rstrip("/")
+    acl_path = directory / security.ACL_FILE
+    acl = json.loads(acl_path.read_text()) if acl_path.is_file() else security.access_control()
+    return {
+        "mode": "router",
+        "listen": {"endpoints": [listen]},
+        "scouting": {"multicast": {"enabled": False}},
+        "transport": {
+            "link": {
+                "protocols": ["tls"],
+                "tls": {
+                    "root_ca_certificate": f"{at}/ca.pem",
+                    "listen_certificate": f"{at}/router.pem",
+                    "listen_private_key": f"{at}/router.key",
+                    "enable_mtls": True,
+                },
+                "tx": {"lease": config.LEASE_MS, "keep_alive": config.KEEP_ALIVE},
+                "rx": {"max_message_size": limits.ROUTER_MAX_MESSAGE},
+            },
+            "auth": {
+                "usrpwd": {
+                    "user": "router",
+                    "password": security.Credentials(directory, "router").password(),
+                    "dictionary_file": f"{at}/{security.USRPWD_FILE}",
+                }
+            },
+            "shared_memory": {"enabled": False},
+        },
+        "access_control": acl,
+        "low_pass_filter": limits.router_filters(),
+    }
+
+
 def identities_in(out: Path) -> list[str]:
     """The identities a directory already holds certificates for (besides the CA)."""
     return sorted(p.stem for p in out.glob("*.pem") if p.stem != "ca")
@@ -136,7 +176,7 @@ def make_certs(
     _write(out / security.USRPWD_FILE, dictionary.encode(), 0o600)
     acl = security.access_control(wanted)
     _write(out / security.ACL_FILE, json.dumps(acl, indent=2).encode() + b"\n", 0o644)
-    zenohd = security.zenohd_config(out, mounted_at)
+    zenohd = zenohd_config(out, mounted_at)
     _write(out / ZENOHD_FILE, json.dumps(zenohd, indent=2).encode() + b"\n", 0o600)
     return {"out": str(out), "identities": wanted, "hosts": hosts, "valid_days": days}
 

@@ -22,22 +22,19 @@ from grasp_bus.errors import BusError, ErrorCode
 from grasp_bus.messages import (
     GRIPPER_NAMES,
     OBJECT_NAMES,
-    AngleReply,
-    AngleRequest,
     CaptureRequest,
-    DetectReply,
-    DetectRequest,
     Frame,
     GraspRequest,
     GraspResult,
-    Image,
     ResetRequest,
     SceneReply,
 )
 from grasp_bus.presence import declare_client_token
 from grasp_operator.certs import add_parser as add_certs_parser
+from grasp_operator.console.server import add_parser as add_console_parser
+from grasp_operator.look import look
+from grasp_operator.results import result_dict
 from grasp_operator.status import StatusFailed, UsageError, cmd_status, print_status
-from grasp_robotics.crops import square_crop
 from grasp_robotics.images import image_to_array
 
 EXIT_OK, EXIT_FAILED, EXIT_USAGE, EXIT_NO_BUS = 0, 1, 2, 3
@@ -69,29 +66,7 @@ def cmd_snapshot(session: zenoh.Session, args: argparse.Namespace) -> dict:
     rgb = image_to_array(frame.image)
     dets, angle, notes = [], None, []
     try:
-        rep = call_retry(
-            session,
-            keys.DETECTOR_DETECT,
-            DetectRequest(image=frame.image),
-            DetectReply,
-            timeout=args.timeout,
-            startup=1.0,
-        )
-        dets = [d for d in rep.detections if d.score >= 0.5]
-        notes.append(rep.model)
-        boxes = [d for d in dets if d.label == "parallelepiped"]
-        if boxes:
-            crop = square_crop(rgb, max(boxes, key=lambda d: d.score).box)
-            a = call_retry(
-                session,
-                keys.ANGLE_ESTIMATE,
-                AngleRequest(image=Image.from_array(crop)),
-                AngleReply,
-                timeout=args.timeout,
-                startup=1.0,
-            )
-            angle = a.angle_deg
-            notes.append(a.model)
+        dets, angle, notes = look(session, frame.image, timeout=args.timeout)
     except BusError as err:  # the frame alone is still worth saving
         notes.append(f"no detections: {err.message}")
     img = annotate(rgb, dets, angle) if not args.raw else rgb
@@ -107,38 +82,6 @@ def cmd_snapshot(session: zenoh.Session, args: argparse.Namespace) -> dict:
         ],
         "parallelepiped_angle_deg": None if angle is None else round(angle, 2),
         "notes": notes,
-    }
-
-
-def _result_dict(res: GraspResult) -> dict:
-    return {
-        "success": res.success,
-        "object": res.object,
-        "gripper": res.gripper,
-        "position": res.position,
-        "yaw_deg": res.yaw_deg,
-        "held": res.held,
-        "cycle_s": round(res.cycle_s, 3),
-        "compute_ms": round(res.compute_ms, 1),
-        "stages": [
-            {
-                "name": st.name,
-                "duration_s": round(st.duration_s, 3),
-                "ok": st.ok,
-                "detail": st.detail,
-            }
-            for st in res.stages
-        ],
-        "error": None
-        if res.error is None
-        else {
-            "code": res.error.code,
-            "message": res.error.message,
-            "stage": res.error.stage,
-            "service": res.error.service,
-        },
-        "models": res.models,
-        "bus": res.bus,
     }
 
 
@@ -158,7 +101,7 @@ def cmd_pick(session: zenoh.Session, args: argparse.Namespace) -> dict:
         res = call_retry(session, keys.PLANNER_GRASP, req, GraspResult, timeout=args.pick_timeout)
     finally:
         token.undeclare()
-    out = _result_dict(res)
+    out = result_dict(res)
     if not args.json:
         for st in res.stages:
             mark = "ok " if st.ok else "ERR"
@@ -308,6 +251,7 @@ def build_parser() -> argparse.ArgumentParser:
     add_fault_args(b.add_argument_group("faults (grasp bench faults)"))
     b.set_defaults(fn=cmd_bench)
     add_certs_parser(sub)
+    add_console_parser(sub)
     for sp in sub.choices.values():  # `grasp pick toroid --json` works as well as `grasp --json`
         sp.add_argument(
             "--json", action="store_true", default=argparse.SUPPRESS, help="print JSON only"

@@ -28,7 +28,19 @@ def cmd_status(session: zenoh.Session, args: argparse.Namespace) -> dict:
     unknown = sorted(set(need) - set(keys.SERVICES) - {"router"})
     if unknown:
         raise UsageError(f"--need: unknown services {', '.join(unknown)}")
-    wait = min(args.timeout, args.health_timeout)
+    out = service_states(session, min(args.timeout, args.health_timeout))
+    bad = [f"grasp-{s} is {out[s]['state']}" for s in need if out[s]["state"] != "alive"]
+    out["ok"] = not bad
+    if bad:
+        raise StatusFailed(out, "; ".join(bad))
+    return out
+
+
+def service_states(session: zenoh.Session, wait: float = 1.0) -> dict:
+    """Each service's state (alive, hung, absent; the router maybe reachable) and instances.
+
+    From liveliness and each instance's health query: ``grasp status`` and the console.
+    """
     out: dict = {}
     for svc in ("router", *[s for s in keys.SERVICES if s != "operator"]):
         insts = [keys.instance_of(k) for k in alive_instances(session, svc, timeout=wait)]
@@ -42,10 +54,6 @@ def cmd_status(session: zenoh.Session, args: argparse.Namespace) -> dict:
         out[svc] = {"state": state, "alive": state == "alive", "instances": rows}
     if out["router"]["state"] == "absent":  # zenohd answers no health: reachable is all we know
         out["router"]["state"] = "reachable"
-    bad = [f"grasp-{s} is {out[s]['state']}" for s in need if out[s]["state"] != "alive"]
-    out["ok"] = not bad
-    if bad:
-        raise StatusFailed(out, "; ".join(bad))
     return out
 
 
