@@ -182,7 +182,10 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
     c = sub.add_parser("console", help="the operator console in the browser (live view, buttons)")
     c.add_argument("--port", type=int, default=8080, help="HTTP port (default 8080)")
     c.add_argument(
-        "--host", default="127.0.0.1", help="address to bind (default 127.0.0.1: this machine only)"
+        "--host",
+        default="127.0.0.1",
+        help="address to bind (default 127.0.0.1: this machine only; the page has no login, "
+        "so anyone who reaches a wider address can drive the robot)",
     )
     c.add_argument(
         "--detect-hz",
