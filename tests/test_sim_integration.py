@@ -254,3 +254,27 @@ def test_bad_compound_motions_are_refused(sim, session, mover, events, capture, 
         mover.execute(req, 10)
     assert e.value.code == ErrorCode.BAD_REQUEST and text in e.value.message
     still_serves(session, sim)
+
+
+def test_every_put_and_reply_names_its_message_type(sim, session):
+    """Generic Zenoh tools can tell a Frame from a RobotState or an error by the encoding."""
+    got = {}
+    sub = session.declare_subscriber(
+        keys.SIM_FRAME, lambda s: got.setdefault("frame", str(s.encoding))
+    )
+    sub2 = session.declare_subscriber(
+        keys.SIM_STATE, lambda s: got.setdefault("state", str(s.encoding))
+    )
+    deadline = time.monotonic() + 10
+    while len(got) < 2 and time.monotonic() < deadline:
+        time.sleep(0.05)
+    sub.undeclare()
+    sub2.undeclare()
+    assert got == {
+        "frame": "application/msgpack;grasp.v2.Frame",
+        "state": "application/msgpack;grasp.v2.RobotState",
+    }
+    ok = [r.ok for r in session.get(keys.SIM_STATE, timeout=5) if r.ok]
+    assert ok and str(ok[0].encoding) == "application/msgpack;grasp.v2.RobotState"
+    err = [r.err for r in session.get(keys.key("sim", "nonsense"), timeout=5) if r.err]
+    assert err and str(err[0].encoding) == "application/msgpack;grasp.v2.ErrorReply"

@@ -21,7 +21,7 @@ from typing import TypeVar
 import msgspec
 import zenoh
 
-from grasp_bus import keys
+from grasp_bus import keys, publish
 from grasp_bus.client import call
 from grasp_bus.messages import (
     ExecuteReply,
@@ -29,7 +29,6 @@ from grasp_bus.messages import (
     GripperReply,
     GripperRequest,
     Heartbeat,
-    encode,
 )
 
 T = TypeVar("T", bound=msgspec.Struct)
@@ -63,12 +62,12 @@ class MotionCaller:
         req.motion_id = uuid.uuid4().hex[:16]
         req.heartbeat_timeout = HEARTBEAT_TIMEOUT
         done = threading.Event()
-        beat = encode(Heartbeat(motion_id=req.motion_id))
+        beat = Heartbeat(motion_id=req.motion_id)
 
         def pulse() -> None:
             while not done.is_set():
                 with contextlib.suppress(zenoh.ZError):  # closing: the sim stops on its own
-                    self._pub.put(beat)
+                    publish.put(self._pub, beat)
                 done.wait(HEARTBEAT_PERIOD)
 
         thread = threading.Thread(target=pulse, name=f"heartbeat-{resource}", daemon=True)

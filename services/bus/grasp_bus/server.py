@@ -26,9 +26,9 @@ from typing import Protocol
 import msgspec
 import zenoh
 
-from grasp_bus import keys, limits
+from grasp_bus import keys, limits, publish
 from grasp_bus.errors import BusError, ErrorCode
-from grasp_bus.messages import ErrorReply, HealthReply, HealthRequest, decode, encode
+from grasp_bus.messages import ErrorReply, HealthReply, HealthRequest, decode
 
 log = logging.getLogger(__name__)
 
@@ -105,8 +105,8 @@ class Service:
 
     def _reply_error(self, query: zenoh.Query, code: ErrorCode | str, message: str) -> None:
         log.warning("%s -> %s: %s", query.key_expr, code, message)
-        query.reply_err(
-            encode(ErrorReply(code=str(code), message=message, service=f"grasp-{self.name}"))
+        publish.reply_err(
+            query, ErrorReply(code=str(code), message=message, service=f"grasp-{self.name}")
         )
 
     def _handle(self, query: zenoh.Query) -> None:
@@ -142,7 +142,7 @@ class Service:
                 )
             request = decode(payload, handler.request_type)
             reply = handler.fn(request)
-            query.reply(query.key_expr, encode(reply))  # congestion control: the query's
+            publish.reply(query, reply)  # congestion control: the query's
         except BusError as err:
             self._reply_error(query, err.code, err.message)
         except Exception as err:  # a handler bug must not kill the service

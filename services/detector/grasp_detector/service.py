@@ -25,9 +25,9 @@ import uuid
 import numpy as np
 import zenoh
 
-from grasp_bus import keys
+from grasp_bus import keys, publish
 from grasp_bus.errors import BusError, ErrorCode
-from grasp_bus.messages import DetectReply, DetectRequest, Frame, Image, decode, encode
+from grasp_bus.messages import DetectReply, DetectRequest, Frame, Image, decode
 from grasp_bus.presence import Presence
 from grasp_bus.server import Handler, Service
 from grasp_detector.detect import Detector
@@ -183,7 +183,7 @@ class DetectorService:
                         self.stats["frames_stale"] += 1
                     continue
                 reply = self.run(image_array(frame.image), seq=frame.seq, stamp=frame.stamp)
-                self._pub.put(encode(reply))
+                publish.put(self._pub, reply)
                 with self._lock:
                     self.stats["frames_done"] += 1
             except BusError as err:

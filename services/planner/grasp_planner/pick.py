@@ -19,7 +19,7 @@ from contextlib import suppress
 import numpy as np
 import zenoh
 
-from grasp_bus import keys
+from grasp_bus import keys, publish
 from grasp_bus.client import STATS as client_stats
 from grasp_bus.client import call, call_retry
 from grasp_bus.errors import BusError, ErrorCode
@@ -48,7 +48,6 @@ from grasp_bus.messages import (
     StateRequest,
     StopReply,
     StopRequest,
-    encode,
 )
 from grasp_bus.motion import MotionCaller
 from grasp_bus.presence import presence_of
@@ -242,7 +241,7 @@ class Picker:
             stamp=time.time(),
         )
         with suppress(zenoh.ZError):  # informative only: the result carries the stages too
-            self._progress.put(encode(msg))
+            publish.put(self._progress, msg)
 
     # --- motion and perception helpers -------------------------------------------------------
 

@@ -28,7 +28,7 @@ import msgspec
 import numpy as np
 import zenoh
 
-from grasp_bus import keys, limits
+from grasp_bus import keys, limits, publish
 from grasp_bus.errors import BusError, ErrorCode
 from grasp_bus.messages import (
     CameraModel,
@@ -129,7 +129,7 @@ class SimService:
 
     def publish_state(self) -> None:
         """Publish the state now (after a motion ends or stops)."""
-        self.state_pub.put(encode(self.state()))
+        publish.put(self.state_pub, self.state())
 
     def capture(self, encoding: str) -> Frame:
         """Render a frame now on the render thread, with the camera pose it was taken from."""
@@ -233,8 +233,8 @@ class SimService:
                         continue
                     next_t = max(next_t + period, time.monotonic() - period)
                     frame = self._render_frame(renderer, self.stream_encoding)
-                    self.frame_pub.put(encode(frame))
-                    self.state_pub.put(encode(self.state()))
+                    publish.put(self.frame_pub, frame)
+                    publish.put(self.state_pub, self.state())
                     continue
                 try:
                     fut.set_result(self._render_frame(renderer, encoding))

@@ -10,6 +10,7 @@ import them from here, ``grasp_bus.messages``, which re-exports every public nam
 
 from grasp_bus.messages.core import (
     ARM_JOINT_NAMES,
+    ENCODING_PREFIX,
     ENCODINGS,
     GRIPPER_NAMES,
     MAX_DISTRACTORS,
@@ -19,6 +20,7 @@ from grasp_bus.messages.core import (
     T,
     decode,
     encode,
+    encoding_of,
     jpeg_size,
 )
 from grasp_bus.messages.health import (
@@ -89,6 +91,8 @@ __all__ = [
     "Message",
     "jpeg_size",
     "encode",
+    "encoding_of",
+    "ENCODING_PREFIX",
     "decode",
     "Image",
     "CameraModel",

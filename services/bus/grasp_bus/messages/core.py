@@ -133,6 +133,18 @@ _encoder = msgspec.msgpack.Encoder()
 _decoders: dict[type, msgspec.msgpack.Decoder] = {}
 
 
+ENCODING_PREFIX = "application/msgpack;grasp.v2."
+
+
+def encoding_of(msg: msgspec.Struct | type) -> str:
+    """The Zenoh encoding every put and reply carries: the format and the message type.
+
+    ``application/msgpack;grasp.v2.Frame``: generic tools can tell a Frame from a DetectReply.
+    """
+    name = msg.__name__ if isinstance(msg, type) else type(msg).__name__
+    return ENCODING_PREFIX + name
+
+
 def encode(msg: msgspec.Struct) -> bytes:
     """Encode a message to msgpack bytes."""
     return _encoder.encode(msg)
