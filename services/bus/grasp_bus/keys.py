@@ -117,5 +117,25 @@ ANGLE_RELOAD = key("angle", "reload")
 PLANNER_GRASP = key("planner", "grasp")
 PLANNER_PROGRESS = key("planner", "progress")  # PickProgress puts: each stage as it starts and ends
 
+# Queries whose request and reply each service also publishes (``Tap`` on
+# grasp/<svc>/v2/tap/<resource>) so recordings see them; True = the request carries an image
+# and is left out of the tap.
+TAPPED: dict[tuple[str, str], bool] = {
+    ("sim", "execute"): False,
+    ("sim", "capture"): False,
+    ("sim", "gripper"): False,
+    ("sim", "reset"): False,
+    ("sim", "stop"): False,
+    ("planner", "grasp"): False,
+    ("detector", "detect"): True,
+    ("angle", "estimate"): True,
+}
+
+
+def tap(service: str, resource: str = "*") -> str:
+    """Key of the taps of one resource (``*``: all) of a service."""
+    return key(service, f"tap/{resource}")
+
+
 # Every service answers this (grasp_bus.server); the supervisor and ``grasp status`` use it.
 HEALTH = "health"

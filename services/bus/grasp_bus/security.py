@@ -69,6 +69,11 @@ def _own(service: str) -> dict:
     }
 
 
+def _taps(service: str) -> list[str]:
+    """What a service publishes about its own queries (keys.TAPPED), for recordings."""
+    return [keys.tap(service, r) for (s, r) in keys.TAPPED if s == service]
+
+
 SIM_READS = ("robot", "state", "capture", "truth", "trace")
 
 # The one table: the rules, the docs and the tests derive from it.
@@ -76,22 +81,22 @@ ROLES: dict[str, Role] = {
     "router": Role(**_own("router")),
     "sim": Role(
         **_own("sim"),
-        publish=[keys.SIM_FRAME, keys.SIM_STATE],
+        publish=[keys.SIM_FRAME, keys.SIM_STATE, *_taps("sim")],
         subscribe=[keys.SIM_HEARTBEAT],
     ),
     "detector": Role(
         **_own("detector"),
-        publish=[keys.DETECTOR_DETECTIONS],
+        publish=[keys.DETECTOR_DETECTIONS, *_taps("detector")],
         subscribe=[keys.SIM_FRAME],
     ),
-    "angle": Role(**_own("angle")),
+    "angle": Role(**_own("angle"), publish=_taps("angle")),
     "planner": Role(
         **_own("planner"),
         # only the planner moves the arm (execute, gripper) and sends its heartbeats
         call=res("sim", *SIM_READS, "reset", "execute", "gripper", "stop")
         + res("detector", "detect")
         + res("angle", "estimate"),
-        publish=[keys.PLANNER_PROGRESS, keys.SIM_HEARTBEAT],
+        publish=[keys.PLANNER_PROGRESS, keys.SIM_HEARTBEAT, *_taps("planner")],
     ),
     "operator": Role(
         **_own("operator"),
@@ -101,7 +106,15 @@ ROLES: dict[str, Role] = {
         + res("sim", *SIM_READS, "reset", "stop")
         + res("detector", "detect")
         + res("angle", "estimate", "reload"),
-        subscribe=[keys.SIM_FRAME, keys.SIM_STATE, keys.DETECTOR_DETECTIONS, keys.PLANNER_PROGRESS],
+        # and record: every tap, and the heartbeats
+        subscribe=[
+            keys.SIM_FRAME,
+            keys.SIM_STATE,
+            keys.DETECTOR_DETECTIONS,
+            keys.PLANNER_PROGRESS,
+            keys.SIM_HEARTBEAT,
+            keys.tap("*"),
+        ],
     ),
 }
 EVERYONE = Role(

@@ -28,7 +28,7 @@ import zenoh
 
 from grasp_bus import keys, limits, publish
 from grasp_bus.errors import BusError, ErrorCode
-from grasp_bus.messages import ErrorReply, HealthReply, HealthRequest, decode
+from grasp_bus.messages import ErrorReply, HealthReply, HealthRequest, Tap, decode, encode
 
 log = logging.getLogger(__name__)
 
@@ -70,6 +70,13 @@ class Service:
             session.declare_queryable(keys.service_space(name), self._on_query),
             session.declare_queryable(keys.instance_space(name, self.instance), self._on_query),
         ]
+        self._taps = {  # publishers of the tapped resources (keys.TAPPED), declared up front
+            r: session.declare_publisher(
+                keys.tap(name, r), congestion_control=zenoh.CongestionControl.DROP
+            )
+            for (svc, r) in keys.TAPPED
+            if svc == name and r in self.handlers
+        }
         self._token = session.liveliness().declare_token(keys.alive(name, self.instance))
         log.info("grasp-%s serving %s (instance %s)", name, keys.service_space(name), self.instance)
         instance_file = os.environ.get(INSTANCE_FILE_ENV)
@@ -109,11 +116,41 @@ class Service:
             query, ErrorReply(code=str(code), message=message, service=f"grasp-{self.name}")
         )
 
+    def _tap(self, resource, handler, payload: bytes, t0: float, reply=None, error=None) -> None:
+        """Publish what this query did, if its resource is tapped (keys.TAPPED)."""
+        image = keys.TAPPED.get((self.name, resource))
+        if image is None or handler is None:
+            return
+        pub = self._taps.get(resource)
+        if pub is None:
+            return
+        tap = Tap(
+            service=self.name,
+            instance=self.instance,
+            resource=resource,
+            stamp=time.time(),
+            duration_s=time.monotonic() - t0,
+            request_type=handler.request_type.__name__,
+            request=None if image else payload,
+            reply_type=type(reply).__name__ if reply is not None else "",
+            reply=encode(reply) if reply is not None else None,
+            error=None
+            if error is None
+            else ErrorReply(code=str(error[0]), message=error[1], service=f"grasp-{self.name}"),
+        )
+        try:  # a lost tap is only a lost record: it never touches the reply already sent
+            publish.put(pub, tap)
+        except zenoh.ZError as err:
+            log.debug("tap of %s not published: %s", resource, err)
+
     def _handle(self, query: zenoh.Query) -> None:
         if self._closed.is_set():  # queued when close began: end it now (zero replies), so
             query.drop()  # the caller tries another instance instead of waiting
             return
         key = str(query.key_expr)
+        t0 = time.monotonic()
+        resource = ""
+        handler = None
         with self._count_lock:
             self._in_flight += 1
         try:
@@ -143,8 +180,10 @@ class Service:
             request = decode(payload, handler.request_type)
             reply = handler.fn(request)
             publish.reply(query, reply)  # congestion control: the query's
+            self._tap(resource, handler, payload, t0, reply=reply)
         except BusError as err:
             self._reply_error(query, err.code, err.message)
+            self._tap(resource, handler, payload, t0, error=(err.code, err.message))
         except Exception as err:  # a handler bug must not kill the service
             log.exception("handler for %s failed", key)
             self._reply_error(query, ErrorCode.INTERNAL, f"{type(err).__name__}: {err}")
@@ -164,6 +203,8 @@ class Service:
         for q in self._queryables:
             q.undeclare()
         self._pool.shutdown(wait=True)
+        for pub in self._taps.values():
+            pub.undeclare()
         self._token.undeclare()
 
 

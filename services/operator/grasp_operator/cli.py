@@ -33,6 +33,8 @@ from grasp_bus.presence import declare_client_token
 from grasp_operator.certs import add_parser as add_certs_parser
 from grasp_operator.console.server import add_parser as add_console_parser
 from grasp_operator.look import look
+from grasp_operator.record import add_parser as add_record_parser
+from grasp_operator.replay import add_parser as add_replay_parser
 from grasp_operator.results import result_dict
 from grasp_operator.status import StatusFailed, UsageError, cmd_status, print_status
 from grasp_robotics.images import image_to_array
@@ -177,6 +179,35 @@ def add_fault_args(f: argparse._ArgumentGroup) -> None:
     )
 
 
+def _add_acquisition_parsers(sub: argparse._SubParsersAction) -> None:
+    """``acquire`` and ``retrain-angle``: the paper's Acquisition loop."""
+    a = sub.add_parser(
+        "acquire", help="new angle dataset from the detector's crops in the live sim"
+    )
+    a.add_argument("--n", type=int, required=True, help="crops to collect")
+    a.add_argument("--test", type=int, default=0, help="how many of them are held out (the last)")
+    a.add_argument("--seed", type=int, default=50_000, help="first scene seed")
+    a.add_argument("--out", default="out/acquired", help="dataset folder (default %(default)s)")
+    a.add_argument("--no-progress", action="store_true")
+    a.set_defaults(fn=cmd_acquire)
+    t = sub.add_parser(
+        "retrain-angle", help="train the angle network on acquired data, hot-reload it"
+    )
+    t.add_argument("--data", action="append", required=True, help="dataset folder (repeatable)")
+    t.add_argument("--input", choices=["rgb", "binary"], default="rgb")
+    t.add_argument("--epochs", type=int, default=30)
+    t.add_argument("--max-minutes", type=float, default=None)
+    t.add_argument("--out", default="out/angle-retrained", help="training run folder")
+    t.add_argument(
+        "--accept-mae",
+        type=float,
+        default=1.5,
+        help="hot-reload only if the validation MAE (test split of --data) is at most "
+        "this many degrees (default %(default)s)",
+    )
+    t.set_defaults(fn=cmd_retrain)
+
+
 def build_parser() -> argparse.ArgumentParser:
     """The CLI's flags and subcommands."""
     p = argparse.ArgumentParser(prog="grasp", description="zgrasp operator CLI")
@@ -217,31 +248,7 @@ def build_parser() -> argparse.ArgumentParser:
     k.add_argument("--no-refine", action="store_true", help="skip the second look from above")
     k.add_argument("--pick-timeout", type=float, default=120.0, help="seconds for the whole pick")
     k.set_defaults(fn=cmd_pick)
-    a = sub.add_parser(
-        "acquire", help="new angle dataset from the detector's crops in the live sim"
-    )
-    a.add_argument("--n", type=int, required=True, help="crops to collect")
-    a.add_argument("--test", type=int, default=0, help="how many of them are held out (the last)")
-    a.add_argument("--seed", type=int, default=50_000, help="first scene seed")
-    a.add_argument("--out", default="out/acquired", help="dataset folder (default %(default)s)")
-    a.add_argument("--no-progress", action="store_true")
-    a.set_defaults(fn=cmd_acquire)
-    t = sub.add_parser(
-        "retrain-angle", help="train the angle network on acquired data, hot-reload it"
-    )
-    t.add_argument("--data", action="append", required=True, help="dataset folder (repeatable)")
-    t.add_argument("--input", choices=["rgb", "binary"], default="rgb")
-    t.add_argument("--epochs", type=int, default=30)
-    t.add_argument("--max-minutes", type=float, default=None)
-    t.add_argument("--out", default="out/angle-retrained", help="training run folder")
-    t.add_argument(
-        "--accept-mae",
-        type=float,
-        default=1.5,
-        help="hot-reload only if the validation MAE (test split of --data) is at most "
-        "this many degrees (default %(default)s)",
-    )
-    t.set_defaults(fn=cmd_retrain)
+    _add_acquisition_parsers(sub)
     b = sub.add_parser("bench", help="benchmarks against the stack (starts one if none runs)")
     b.add_argument("what", choices=["pick", "faults"])
     b.add_argument("--episodes-per-case", type=int, default=5)
@@ -252,6 +259,8 @@ def build_parser() -> argparse.ArgumentParser:
     b.set_defaults(fn=cmd_bench)
     add_certs_parser(sub)
     add_console_parser(sub)
+    add_record_parser(sub)
+    add_replay_parser(sub)
     for sp in sub.choices.values():  # `grasp pick toroid --json` works as well as `grasp --json`
         sp.add_argument(
             "--json", action="store_true", default=argparse.SUPPRESS, help="print JSON only"

@@ -27,6 +27,7 @@ from grasp_bus.messages.health import (
     ErrorReply,
     HealthReply,
     HealthRequest,
+    Tap,
 )
 from grasp_bus.messages.image import (
     CameraModel,
@@ -138,4 +139,5 @@ __all__ = [
     "HealthRequest",
     "HealthReply",
     "ErrorReply",
+    "Tap",
 ]

@@ -26,3 +26,24 @@ class ErrorReply(Message, kw_only=True, forbid_unknown_fields=True):
     code: str
     message: str
     service: str = ""
+
+
+class Tap(Message, kw_only=True, forbid_unknown_fields=True):
+    """What one query did, published by the service on grasp/<svc>/v2/tap/<resource>.
+
+    Queries are invisible to subscribers, so this is how a recorder sees every trajectory,
+    gripper command, reset, stop, pick and detection. ``request`` and ``reply`` are the exact
+    msgpack payloads (a request that carries an image is left out: the frame is on its own
+    channel, and the reply's ``seq`` names it).
+    """
+
+    service: str
+    instance: str
+    resource: str
+    stamp: float  # wall clock when the reply went out
+    duration_s: float
+    request_type: str
+    request: bytes | None = None
+    reply_type: str = ""
+    reply: bytes | None = None
+    error: ErrorReply | None = None

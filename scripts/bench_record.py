@@ -1,0 +1,99 @@
+"""What recording costs a pick: cycle time with and without `grasp record` running (JSON).
+
+One local stack (sim streaming at 15 Hz), the same seeded picks of every object and gripper
+in rounds that alternate: without a recorder, then with `grasp record` writing every frame.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import signal
+import subprocess
+import sys
+import tempfile
+import time
+
+import numpy as np
+import zenoh
+
+from grasp_bus import keys
+from grasp_bus.client import call_retry
+from grasp_bus.config import make_config
+from grasp_bus.launch import free_port
+from grasp_bus.messages import GraspRequest, GraspResult, ResetRequest, SceneReply
+from grasp_bus.stack import Stack, installed_services
+
+
+def picks(session: zenoh.Session, seeds: list[int]) -> list[float]:
+    """Cycle times of one pick per seed (every object and gripper in turn)."""
+    out = []
+    for i, seed in enumerate(seeds):
+        obj = ["cylinder", "parallelepiped", "toroid"][i % 3]
+        grip = ["two", "three"][(i // 3) % 2]
+        call_retry(session, keys.SIM_RESET, ResetRequest(seed=seed, gripper=grip), SceneReply)
+        res = call_retry(
+            session,
+            keys.PLANNER_GRASP,
+            GraspRequest(object=obj, place_back=False),
+            GraspResult,
+            timeout=120,
+        )
+        if not res.success:
+            raise SystemExit(f"pick of the {obj} on seed {seed} failed: {res.error}")
+        out.append(res.cycle_s)
+    return out
+
+
+def main() -> int:
+    """Alternate rounds with and without a recorder; print cycle p50s and the difference."""
+    p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    p.add_argument("--rounds", type=int, default=3)
+    p.add_argument("--picks", type=int, default=6, help="per round")
+    p.add_argument("--pace", choices=["fast", "realtime"], default="realtime")
+    args = p.parse_args()
+    ep = f"tcp/127.0.0.1:{free_port()}"
+    tmp = tempfile.mkdtemp(prefix="grasp-bench-record-")
+    stack = Stack(
+        ep, installed_services(), {"sim": ["--rate", "15", "--pace", args.pace]}, log_dir=tmp
+    )
+    stack.start(timeout=120)
+    cycles: dict[str, list[float]] = {"without": [], "with": []}
+    sizes = []
+    try:
+        with zenoh.open(make_config(connect=[ep], connect_timeout=10)) as s:
+            for r in range(args.rounds):
+                seeds = [70_000 + 100 * r + i for i in range(args.picks)]
+                cycles["without"] += picks(s, seeds)
+                out = os.path.join(tmp, f"round{r}.mcap")
+                rec = subprocess.Popen(
+                    [sys.executable, "-m", "grasp_operator", "-e", ep, "record", out],
+                    stdout=subprocess.PIPE,
+                    text=True,
+                )
+                rec.stdout.readline()  # "recording into ..."
+                time.sleep(0.5)
+                cycles["with"] += picks(s, seeds)
+                rec.send_signal(signal.SIGINT)
+                rec.wait(timeout=30)
+                sizes.append(os.path.getsize(out))
+    finally:
+        stack.stop()
+    p50 = {k: round(float(np.median(v)), 3) for k, v in cycles.items()}
+    print(
+        json.dumps(
+            {
+                "pace": args.pace,
+                "picks_each": len(cycles["with"]),
+                "cycle_s_p50": p50,
+                "cost_pct": round(100 * (p50["with"] - p50["without"]) / p50["without"], 2),
+                "mcap_mb_per_round": [round(x / 1e6, 1) for x in sizes],
+            }
+        )
+    )
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
