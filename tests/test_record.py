@@ -148,3 +148,56 @@ def test_compare_agrees_with_the_same_detector_and_flags_another(stack, recordin
     stack.detector = stack.start_detector("classic")
     other = _compare(stack, recording)
     assert other["differs"] and other["current_model"] != same["current_model"], other
+
+
+def test_grasp_view_serves_the_bus_to_foxglove_clients(stack, tmp_path):
+    """A Foxglove WebSocket client sees the same channels and gets live camera messages."""
+    import struct
+
+    from websockets.sync.client import connect
+
+    from grasp_bus.launch import free_port, wait_port
+
+    port = free_port()
+    view = Proc(
+        [
+            PY,
+            "-m",
+            "grasp_operator",
+            "-e",
+            stack.endpoint,
+            "view",
+            "--port",
+            str(port),
+            "--seconds",
+            "60",
+        ],
+        log_path=str(tmp_path / "view.log"),
+    )
+    try:
+        wait_port(port, timeout=30)
+        time.sleep(1.0)  # the first frames create the channels
+        with connect(
+            f"ws://127.0.0.1:{port}", subprotocols=["foxglove.sdk.v1", "foxglove.websocket.v1"]
+        ) as ws:
+            chans, deadline = {}, time.monotonic() + 15
+            while not {"/camera", keys.SIM_FRAME} <= set(chans) and time.monotonic() < deadline:
+                m = ws.recv(timeout=5)
+                if isinstance(m, str) and json.loads(m).get("op") == "advertise":
+                    chans |= {c["topic"]: c for c in json.loads(m)["channels"]}
+            assert chans["/camera"]["schemaName"] == "foxglove.RawImage", chans.keys()
+            assert chans[keys.SIM_FRAME]["schemaName"] == "grasp.v2.Frame"
+            sub = {
+                "op": "subscribe",
+                "subscriptions": [{"id": 1, "channelId": chans["/camera"]["id"]}],
+            }
+            ws.send(json.dumps(sub))
+            while True:
+                m = ws.recv(timeout=10)
+                if isinstance(m, bytes) and m[0] == 1:  # message data
+                    sub_id = struct.unpack("<I", m[1:5])[0]
+                    body = json.loads(m[13:])
+                    break
+            assert sub_id == 1 and body["width"] == 224 and body["encoding"] == "rgb8"
+    finally:
+        view.stop()

@@ -37,6 +37,7 @@ from grasp_operator.record import add_parser as add_record_parser
 from grasp_operator.replay import add_parser as add_replay_parser
 from grasp_operator.results import result_dict
 from grasp_operator.status import StatusFailed, UsageError, cmd_status, print_status
+from grasp_operator.view import add_parser as add_view_parser
 from grasp_robotics.images import image_to_array
 
 EXIT_OK, EXIT_FAILED, EXIT_USAGE, EXIT_NO_BUS = 0, 1, 2, 3
@@ -261,6 +262,7 @@ def build_parser() -> argparse.ArgumentParser:
     add_console_parser(sub)
     add_record_parser(sub)
     add_replay_parser(sub)
+    add_view_parser(sub)
     for sp in sub.choices.values():  # `grasp pick toroid --json` works as well as `grasp --json`
         sp.add_argument(
             "--json", action="store_true", default=argparse.SUPPRESS, help="print JSON only"

@@ -67,50 +67,34 @@ def _type_of(sample: zenoh.Sample) -> str:
     return enc[len(ENCODING_PREFIX) :] if enc.startswith(ENCODING_PREFIX) else "bytes"
 
 
-class Recorder:
-    """Writes every sample it is given into one MCAP file (thread-safe)."""
+class Views:
+    """The channels of a recording (or of ``grasp view``), derived from bus samples.
 
-    def __init__(self, path: Path) -> None:
-        from mcap.writer import Writer
+    Subclasses say where a message goes: ``write_raw`` (the exact payload) and
+    ``write_json`` (a Foxglove-schema message).
+    """
 
-        self.path = path
-        self._f = path.open("wb")
-        self._w = Writer(self._f, chunk_size=256 * 1024)
-        self._w.start(profile="", library="zgrasp grasp record")
+    def __init__(self) -> None:
         self._lock = threading.Lock()
-        self._raw: dict[tuple[str, str], int] = {}
-        self._fox: dict[str, int] = {}
         self.counts: dict[str, int] = {}
         self._fault = ""
 
-    def _channel(self, topic: str, schema: str, encoding: str, data: bytes, msg_enc: str) -> int:
-        sid = self._w.register_schema(name=schema, encoding=encoding, data=data)
-        return self._w.register_channel(topic=topic, message_encoding=msg_enc, schema_id=sid)
-
     def write_raw(self, key: str, typ: str, data: bytes, t_ns: int) -> None:
         """The exact bus payload on its key's channel."""
-        with self._lock:
-            cid = self._raw.get((key, typ))
-            if cid is None:
-                cid = self._raw[(key, typ)] = self._channel(
-                    key, f"grasp.v2.{typ}", "", b"", "msgpack"
-                )
-            self._w.add_message(cid, log_time=t_ns, data=data, publish_time=t_ns)
-            self.counts[key] = self.counts.get(key, 0) + 1
+        raise NotImplementedError
 
     def write_json(self, topic: str, schema: str, msg: dict, t_ns: int) -> None:
         """A Foxglove-schema message, JSON-encoded."""
-        with self._lock:
-            cid = self._fox.get(topic)
-            if cid is None:
-                s = RAW_IMAGE_SCHEMA if schema == "foxglove.RawImage" else {"type": "object"}
-                cid = self._fox[topic] = self._channel(
-                    topic, schema, "jsonschema", json.dumps(s).encode(), "json"
-                )
-            self._w.add_message(
-                cid, log_time=t_ns, data=json.dumps(msg).encode(), publish_time=t_ns
-            )
-            self.counts[topic] = self.counts.get(topic, 0) + 1
+        raise NotImplementedError
+
+    @staticmethod
+    def json_schema(schema: str) -> bytes:
+        """The JSON schema of a Foxglove channel (RawImage's says its data is base64)."""
+        return json.dumps(
+            RAW_IMAGE_SCHEMA if schema == "foxglove.RawImage" else {"type": "object"}
+        ).encode()
+
+    # --- derived Foxglove messages ---------------------------------------------------------
 
     # --- derived Foxglove messages ---------------------------------------------------------
 
@@ -243,6 +227,49 @@ class Recorder:
         self.write_json(
             "/liveliness", "zgrasp.Liveliness", {"token": str(sample.key_expr), "event": kind}, t_ns
         )
+
+
+class Recorder(Views):
+    """Writes every sample it is given into one MCAP file (thread-safe)."""
+
+    def __init__(self, path: Path) -> None:
+        from mcap.writer import Writer
+
+        super().__init__()
+        self.path = path
+        self._f = path.open("wb")
+        self._w = Writer(self._f, chunk_size=256 * 1024)
+        self._w.start(profile="", library="zgrasp grasp record")
+        self._raw: dict[tuple[str, str], int] = {}
+        self._fox: dict[str, int] = {}
+
+    def _channel(self, topic: str, schema: str, encoding: str, data: bytes, msg_enc: str) -> int:
+        sid = self._w.register_schema(name=schema, encoding=encoding, data=data)
+        return self._w.register_channel(topic=topic, message_encoding=msg_enc, schema_id=sid)
+
+    def write_raw(self, key: str, typ: str, data: bytes, t_ns: int) -> None:
+        """The exact bus payload on its key's channel."""
+        with self._lock:
+            cid = self._raw.get((key, typ))
+            if cid is None:
+                cid = self._raw[(key, typ)] = self._channel(
+                    key, f"grasp.v2.{typ}", "", b"", "msgpack"
+                )
+            self._w.add_message(cid, log_time=t_ns, data=data, publish_time=t_ns)
+            self.counts[key] = self.counts.get(key, 0) + 1
+
+    def write_json(self, topic: str, schema: str, msg: dict, t_ns: int) -> None:
+        """A Foxglove-schema message, JSON-encoded."""
+        with self._lock:
+            cid = self._fox.get(topic)
+            if cid is None:
+                cid = self._fox[topic] = self._channel(
+                    topic, schema, "jsonschema", self.json_schema(schema), "json"
+                )
+            self._w.add_message(
+                cid, log_time=t_ns, data=json.dumps(msg).encode(), publish_time=t_ns
+            )
+            self.counts[topic] = self.counts.get(topic, 0) + 1
 
     def close(self) -> None:
         """Finish the file: summary, index and footer (a complete MCAP)."""
