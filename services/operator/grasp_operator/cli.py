@@ -35,6 +35,7 @@ from grasp_operator.console.server import add_parser as add_console_parser
 from grasp_operator.look import look
 from grasp_operator.record import add_parser as add_record_parser
 from grasp_operator.replay import add_parser as add_replay_parser
+from grasp_operator.report import add_parser as add_report_parser
 from grasp_operator.results import result_dict
 from grasp_operator.status import StatusFailed, UsageError, cmd_status, print_status
 from grasp_operator.view import add_parser as add_view_parser
@@ -263,6 +264,7 @@ def build_parser() -> argparse.ArgumentParser:
     add_record_parser(sub)
     add_replay_parser(sub)
     add_view_parser(sub)
+    add_report_parser(sub)
     for sp in sub.choices.values():  # `grasp pick toroid --json` works as well as `grasp --json`
         sp.add_argument(
             "--json", action="store_true", default=argparse.SUPPRESS, help="print JSON only"
@@ -318,7 +320,11 @@ def _main(argv: list[str] | None) -> int:
         args.connect_timeout = args.timeout
     t0 = time.monotonic()
     session = None
-    if args.cmd not in ("bench", "certs"):  # bench manages its own session (and maybe a stack)
+    if args.cmd not in (
+        "bench",
+        "certs",
+        "report",
+    ):  # bench manages its own session (and maybe a stack)
         session = _open(args)
         if session is None:
             return EXIT_NO_BUS

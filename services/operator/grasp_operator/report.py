@@ -1,0 +1,260 @@
+"""``grasp report [--quick] --out DIR``: the paper's table beside ours, measured the same way.
+
+It runs the evaluations and benchmarks (or reads their JSON, ``--detector-json`` etc.) and
+writes DIR/report.md with its figures: classification and box AP on fresh sim scenes, the
+angle error with its inlier range and outliers (the paper's figure 6 as a boxplot), detection
+speed, pick success per object and gripper, and rows the paper lacks (false positives on
+unknown objects, latency over the bus, faults survived). Every number on the page names the
+command that measured it. ``--quick`` uses small sample sizes (for CI; the figures are then
+rough, and the page says so).
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import shutil
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+PAPER = {  # Jiménez-Moreno et al., IJECE 2020 (../shared/seed)
+    "classification": "100%",
+    "box_ap": "> 97%",
+    "angle_mae": "0.769 deg",
+    "speed": "5 fps (GTX 960M)",
+    "picks": "successful grasps in V-REP (no rate given)",
+}
+SIZES = {  # (quick, full)
+    "det_n": (20, 300),
+    "det_distractors": (10, 100),
+    "angle_n": (100, 1000),
+    "episodes": (2, 100),
+    "bench_s": (3, 10),
+}
+
+
+def _run(cmd: list[str], timeout: float) -> dict:
+    """Run a command that prints JSON last; its JSON, or an error naming the command."""
+    env = dict(os.environ, MUJOCO_GL=os.environ.get("MUJOCO_GL", "egl"))
+    p = subprocess.run(cmd, capture_output=True, text=True, timeout=timeout, env=env)
+    lines = [ln for ln in p.stdout.strip().splitlines() if ln.startswith("{")]
+    if p.returncode != 0 or not lines:
+        raise RuntimeError(f"`{' '.join(cmd)}` failed ({p.returncode}): {p.stderr[-800:]}")
+    return json.loads(lines[-1])
+
+
+def _measure(args: argparse.Namespace, out: Path) -> dict[str, tuple[dict, str]]:
+    """Each measurement's JSON and the command that made it (or read it)."""
+    k = 0 if args.quick else 1
+    py = [sys.executable, "-m"]
+    cmds = {
+        "detector": py
+        + [
+            "grasp_detector.evaluate",
+            "--n",
+            str(SIZES["det_n"][k]),
+            "--distractor-n",
+            str(SIZES["det_distractors"][k]),
+            "--seed",
+            "91000",
+            "--out",
+            str(out / "detector"),
+            "--json",
+        ],
+        "angle": py
+        + [
+            "grasp_angle.evaluate",
+            "--input",
+            "all",
+            "--n",
+            str(SIZES["angle_n"][k]),
+            "--seed",
+            "92000",
+            "--plot",
+            str(out / "angle_boxplot.png"),
+            "--json",
+        ],
+        "pick": py
+        + [
+            "grasp_operator",
+            "--json",
+            "bench",
+            "pick",
+            "--no-progress",
+            "--seed",
+            "93000",
+            "--episodes-per-case",
+            str(SIZES["episodes"][k]),
+        ],
+        "bus": py
+        + [
+            "grasp_detector.bench",
+            "--json",
+            "--seconds",
+            str(SIZES["bench_s"][k]),
+            "--iterations",
+            "10",
+        ],
+    }
+    given = {
+        "detector": args.detector_json,
+        "angle": args.angle_json,
+        "pick": args.pick_json,
+        "bus": args.bus_json,
+        "faults": args.faults_json,
+    }
+    res: dict[str, tuple[dict, str]] = {}
+    for name, path in given.items():
+        if path:
+            res[name] = (
+                json.loads(Path(path).read_text().strip().splitlines()[-1]),
+                f"read from {path}",
+            )
+        elif name in cmds:
+            t0 = time.monotonic()
+            print(f"grasp report: {name} ...", file=sys.stderr, flush=True)
+            res[name] = (
+                _run(cmds[name], timeout=3600),
+                " ".join(c if c != sys.executable else "python" for c in cmds[name]),
+            )
+            print(f"grasp report: {name} done in {time.monotonic() - t0:.0f} s", file=sys.stderr)
+    return res
+
+
+def _pct(v: float | None) -> str:
+    return "n/a" if v is None else f"{100 * v:.1f}%"
+
+
+def _table(m: dict[str, tuple[dict, str]]) -> list[str]:
+    det, det_cmd = m["detector"]
+    ang, ang_cmd = m["angle"]
+    pick, pick_cmd = m["pick"]
+    rgb = ang.get("rgb", ang) if isinstance(ang.get("rgb"), dict) else ang
+    ap = det.get("ap50", {})
+    rows = [
+        (
+            "Classification accuracy",
+            PAPER["classification"],
+            f"{_pct(det.get('classification_accuracy'))} ({det.get('objects')} objects)",
+            det_cmd,
+        ),
+        (
+            "Box AP@0.5 (cylinder / parallelepiped / toroid)",
+            PAPER["box_ap"],
+            " / ".join(_pct(ap.get(c)) for c in ("cylinder", "parallelepiped", "toroid")),
+            det_cmd,
+        ),
+        (
+            "Angle mean abs. error (RGB net)",
+            PAPER["angle_mae"],
+            f"{rgb.get('mae_deg')} deg; inliers {rgb.get('inlier_range_deg')} deg, "
+            f"{rgb.get('outliers')} outliers of {rgb.get('n')}",
+            ang_cmd,
+        ),
+        (
+            "Detection speed",
+            PAPER["speed"],
+            f"{1000 / det['inference_ms_p50']:.0f} fps ({det['inference_ms_p50']} ms, 1 CPU thread)"
+            if det.get("inference_ms_p50")
+            else "n/a",
+            det_cmd,
+        ),
+        (
+            "Pick success (all objects and grippers)",
+            PAPER["picks"],
+            f"{_pct(pick.get('success_rate'))} of {pick.get('episodes')} picks",
+            pick_cmd,
+        ),
+    ]
+    for case, rate in sorted(pick.get("by_case", {}).items()):
+        rows.append((f"  pick {case}", "-", _pct(rate), pick_cmd))
+    rows.append(
+        (
+            "False positives per image, unknown objects (not in the paper)",
+            "-",
+            f"{det.get('false_positives_per_image')} on {det.get('distractor_images')} scenes",
+            det_cmd,
+        )
+    )
+    if "bus" in m:
+        bus, bus_cmd = m["bus"]
+        q = bus.get("query", {})
+        rows.append(
+            (
+                "Detect over the bus, p50 / p99 (not in the paper)",
+                "-",
+                f"{q.get('latency_ms_p50')} / {q.get('latency_ms_p99')} ms",
+                bus_cmd,
+            )
+        )
+    if "faults" in m:
+        f, f_cmd = m["faults"]
+        rows.append(
+            (
+                "Faults survived (not in the paper)",
+                "-",
+                json.dumps(f.get("summary", f))[:200],
+                f_cmd,
+            )
+        )
+    else:
+        rows.append(
+            (
+                "Faults survived (not in the paper)",
+                "-",
+                "not run here",
+                "grasp bench faults --json (then --faults-json FILE)",
+            )
+        )
+    lines = ["| | paper | ours | measured by |", "| --- | --- | --- | --- |"]
+    lines += [f"| {a} | {b} | {c} | `{d}` |" for a, b, c, d in rows]
+    return lines
+
+
+def report(args: argparse.Namespace) -> dict:
+    """Measure (or read), then write DIR/report.md and its figures."""
+    out = Path(args.out)
+    out.mkdir(parents=True, exist_ok=True)
+    m = _measure(args, out)
+    figs = []
+    for f in m["detector"][0].get("figures", []):
+        if Path(f).is_file():
+            shutil.copy(f, out / Path(f).name)
+            figs.append(Path(f).name)
+    if (out / "angle_boxplot.png").is_file():
+        figs.append("angle_boxplot.png")
+    page = [
+        "# zgrasp against the paper",
+        "",
+        "Jiménez-Moreno et al., IJECE 2020 (Faster R-CNN + angle CNN, RRP arm, V-REP) beside "
+        "zgrasp, measured on fresh simulator seeds on a 2-core CPU without a GPU."
+        + (" **Quick run: small samples, rough figures.**" if args.quick else ""),
+        "",
+        *_table(m),
+        "",
+        *[f"![{f}]({f})" for f in figs],
+        "",
+        f"Generated by `grasp report{' --quick' if args.quick else ''} --out {args.out}` "
+        f"on {time.strftime('%Y-%m-%d %H:%M')}.",
+    ]
+    (out / "report.md").write_text("\n".join(page) + "\n")
+    (out / "report.json").write_text(json.dumps({k: v[0] for k, v in m.items()}, indent=1))
+    return {"out": str(out / "report.md"), "figures": figs, "quick": args.quick}
+
+
+def add_parser(sub: argparse._SubParsersAction) -> None:
+    """The ``report`` subcommand."""
+    r = sub.add_parser("report", help="the paper's table beside ours (report.md with figures)")
+    r.add_argument("--out", required=True, help="directory for report.md and its figures")
+    r.add_argument("--quick", action="store_true", help="small samples (CI)")
+    for name in ("detector", "angle", "pick", "bus", "faults"):
+        r.add_argument(
+            f"--{name}-json",
+            default=None,
+            metavar="FILE",
+            help=f"read the {name} measurement instead of running it",
+        )
+    r.set_defaults(fn=report)
