@@ -72,6 +72,7 @@ def test_a_recorded_pick_has_every_channel_and_foxglove_schemas(recording):
     assert chans["/camera"] == "foxglove.RawImage" and by_topic["/camera"] > 10
     assert chans["/detections"] == "foxglove.ImageAnnotations" and by_topic["/detections"] >= 2
     assert chans["/joints"] == "zgrasp.JointState" and "/liveliness" in chans
+    assert chans["/tf"] == "foxglove.FrameTransforms" and by_topic["/tf"] > 5
     picks = [
         decode(d, Tap) for _, _, _, d in raw_messages(recording, {"grasp/planner/v2/tap/grasp"})
     ]

@@ -9,8 +9,9 @@ Two kinds of channels, both with the bus time of every message:
   is exact;
 - Foxglove's schemas in JSON, so the file opens in Foxglove with things to look at:
   ``/camera`` (foxglove.RawImage), ``/detections`` (foxglove.ImageAnnotations: boxes, labels,
-  scores), ``/joints`` (zgrasp.JointState), ``/log`` (foxglove.Log: failed stages, failed
-  picks, motion faults).
+  scores), ``/joints`` (zgrasp.JointState), ``/tf`` (foxglove.FrameTransforms: the tool in
+  the world, by forward kinematics of the sim's description), ``/log`` (foxglove.Log: failed
+  stages, failed picks, motion faults).
 Ctrl-C (or SIGTERM, or ``--seconds``) ends the recording with a complete, indexed file.
 """
 
@@ -20,11 +21,13 @@ import argparse
 import base64
 import contextlib
 import json
+import math
 import signal
 import threading
 import time
 from pathlib import Path
 
+import numpy as np
 import zenoh
 
 from grasp_bus import keys
@@ -78,6 +81,29 @@ class Views:
         self._lock = threading.Lock()
         self.counts: dict[str, int] = {}
         self._fault = ""
+        self.kinematics = None  # a grasp_robotics Scara: /tf gets the tool's pose from it
+
+    def use_description(self, session: zenoh.Session) -> None:
+        """Ask the sim for the robot description, so /tf can show where the tool is."""
+        from grasp_bus.client import call_retry
+        from grasp_bus.messages import RobotDescription
+        from grasp_robotics.kinematics import Scara
+
+        with contextlib.suppress(BusError):  # no sim now: the recording has no /tf
+            desc = call_retry(session, keys.SIM_ROBOT, None, RobotDescription, timeout=3.0)
+            self.kinematics = Scara.from_description(desc)
+
+    def transforms(self, q: list[float], stamp: float, t_ns: int) -> None:
+        """The tool's pose in the world as foxglove.FrameTransforms on /tf."""
+        x, y, z, yaw = self.kinematics.fk(np.asarray(q, dtype=float))
+        tf = {
+            "timestamp": _ts(stamp),
+            "parent_frame_id": "world",
+            "child_frame_id": "tool",
+            "translation": {"x": x, "y": y, "z": z},
+            "rotation": {"x": 0.0, "y": 0.0, "z": math.sin(yaw / 2), "w": math.cos(yaw / 2)},
+        }
+        self.write_json("/tf", "foxglove.FrameTransforms", {"transforms": [tf]}, t_ns)
 
     def write_raw(self, key: str, typ: str, data: bytes, t_ns: int) -> None:
         """The exact bus payload on its key's channel."""
@@ -179,6 +205,8 @@ class Views:
                 "held": st.held,
             }
             self.write_json("/joints", "zgrasp.JointState", msg, t_ns)
+            if self.kinematics is not None:
+                self.transforms(st.q, st.stamp, t_ns)
             if st.fault and st.fault != self._fault:
                 self.log(4, st.fault, "grasp-sim", t_ns)
             self._fault = st.fault
@@ -283,6 +311,7 @@ def record(session: zenoh.Session, args: argparse.Namespace) -> dict:
     out = Path(args.out)
     out.parent.mkdir(parents=True, exist_ok=True)
     rec = Recorder(out)
+    rec.use_description(session)
     stop = threading.Event()
     old = {s: signal.signal(s, lambda *_: stop.set()) for s in (signal.SIGINT, signal.SIGTERM)}
     t0 = time.monotonic()

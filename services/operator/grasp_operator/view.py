@@ -59,6 +59,7 @@ def view(session: zenoh.Session, args: argparse.Namespace) -> dict:
 
     server = foxglove.start_server(name="zgrasp", host=args.host, port=args.port)
     live = LiveView()
+    live.use_description(session)
     stop = threading.Event()
     old = {s: signal.signal(s, lambda *_: stop.set()) for s in (signal.SIGINT, signal.SIGTERM)}
     subs = [
