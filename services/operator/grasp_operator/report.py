@@ -224,6 +224,7 @@ def report(args: argparse.Namespace) -> dict:
         if Path(f).is_file():
             shutil.copy(f, out / Path(f).name)
             figs.append(Path(f).name)
+    shutil.rmtree(out / "detector", ignore_errors=True)  # its figures are copied next to the page
     if (out / "angle_boxplot.png").is_file():
         figs.append("angle_boxplot.png")
     page = [
