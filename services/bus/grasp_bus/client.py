@@ -65,6 +65,9 @@ def _error_from_reply(key: str, raw: bytes, service: str) -> BusError:
         return BusError(ErrorCode.INTERNAL, f"{key}: error reply {text!r}", service=service)
 
 
+VANISH_GRACE_S = 1.5  # how long a zero-replies end waits for the instance's token to go
+
+
 def _query(
     session: zenoh.Session, key: str, data: bytes, timeout: float, token: str | None
 ) -> _Outcome:
@@ -112,8 +115,13 @@ def _query(
             out.why = "timeout" if time.monotonic() >= deadline - 0.05 else "zero"
         if out.why == "zero" and presence is not None:
             # the router ends a query when it drops the instance; the token's removal may
-            # reach us a moment later: give it that moment, to say what really happened
-            gone = presence.wait_gone(token, timeout=0.5)
+            # reach us a moment later (over 0.5 s seen on a loaded CI machine, with the
+            # dropped peer's blocked link closing after 1 s): give it that moment, to say
+            # what really happened
+            gone = presence.wait_gone(token, timeout=VANISH_GRACE_S)
+            if not gone:  # the cache may lag the router: ask it which tokens exist now
+                service = token.split("/")[1]
+                gone = keys.instance_of(token) not in presence.refresh(service, timeout=1.0)
             out.why = "vanished" if gone else "zero"
     return out
 
