@@ -32,6 +32,7 @@ from grasp_bus.messages import (
     ResetRequest,
     RobotState,
     SceneReply,
+    StateRequest,
     decode,
 )
 from grasp_bus.testing import Proc, free_port, start_service, wait_port
@@ -352,7 +353,10 @@ def test_sim_behind_a_cut_link(netns_ok, tmp_path, record_property):
         report["sim_time_after_cut_s"] = round(ran, 2)
         assert ran < min(1.6, approach - 0.2), f"the motion ran {ran:.2f} s after the cut"
         q_ret = assert_still(s, report)
-        fault = next((st.fault for _, st in reversed(states.items) if st.fault), "")
+        # the state published at the stop crossed the cut link, so it may be lost: ask the
+        # sim now (it keeps the last fault until the next motion starts)
+        now = call_retry(s.session, keys.SIM_STATE, StateRequest(), RobotState, timeout=5)
+        fault = now.fault or next((st.fault for _, st in reversed(states.items) if st.fault), "")
         report["fault"] = fault
         assert "no heartbeat" in fault or "went away" in fault, fault
         time.sleep(1.0)  # and nothing moves it again for a requester that left
