@@ -53,6 +53,12 @@ EOF
 export CONTAINERS_CONF=$RUN/containers.conf
 
 # --- images ---------------------------------------------------------------------------------
+store=/var/lib/containers; [ -d "$store" ] || store=/var/lib
+free_gb=$(( $(df -Pk "$store" | awk 'NR==2 {print $4}') / 1024 / 1024 ))
+if [ "$free_gb" -lt 15 ]; then  # the base layer alone is ~7 GB here, and a commit needs twice
+  log "only ${free_gb} GB free under $store: the images need about 15 GB"
+  exit 1
+fi
 t_build=$(now)
 if ! podman image exists zgrasp/debian-python:bookworm; then
   log "base rootfs from Debian packages (mmdebstrap)"
