@@ -17,6 +17,7 @@ Ctrl-C (or SIGTERM, or ``--seconds``) ends the recording with a complete, indexe
 
 from __future__ import annotations
 
+import abc
 import argparse
 import base64
 import contextlib
@@ -70,7 +71,7 @@ def _type_of(sample: zenoh.Sample) -> str:
     return enc[len(ENCODING_PREFIX) :] if enc.startswith(ENCODING_PREFIX) else "bytes"
 
 
-class Views:
+class Views(abc.ABC):
     """The channels of a recording (or of ``grasp view``), derived from bus samples.
 
     Subclasses say where a message goes: ``write_raw`` (the exact payload) and
@@ -105,13 +106,37 @@ class Views:
         }
         self.write_json("/tf", "foxglove.FrameTransforms", {"transforms": [tf]}, t_ns)
 
+    @abc.abstractmethod
     def write_raw(self, key: str, typ: str, data: bytes, t_ns: int) -> None:
         """The exact bus payload on its key's channel."""
-        raise NotImplementedError
 
+    @abc.abstractmethod
     def write_json(self, topic: str, schema: str, msg: dict, t_ns: int) -> None:
         """A Foxglove-schema message, JSON-encoded."""
-        raise NotImplementedError
+
+    def run(self, session: zenoh.Session, seconds: float | None, banner: str) -> float:
+        """Feed every bus sample and liveliness change to these views; returns seconds run.
+
+        Until ``seconds`` pass or SIGINT/SIGTERM; the caller then closes its sink.
+        """
+        stop = threading.Event()
+        old = {s: signal.signal(s, lambda *_: stop.set()) for s in (signal.SIGINT, signal.SIGTERM)}
+        t0 = time.monotonic()
+        subs = [
+            session.declare_subscriber(f"{keys.PREFIX}/**", self.on_sample),
+            session.liveliness().declare_subscriber(
+                f"{keys.PREFIX}/**", self.on_token, history=True
+            ),
+        ]
+        print(banner, flush=True)
+        try:
+            stop.wait(seconds)
+        finally:
+            for s in subs:
+                s.undeclare()
+            for s, h in old.items():
+                signal.signal(s, h)
+        return time.monotonic() - t0
 
     @staticmethod
     def json_schema(schema: str) -> bytes:
@@ -312,23 +337,11 @@ def record(session: zenoh.Session, args: argparse.Namespace) -> dict:
     out.parent.mkdir(parents=True, exist_ok=True)
     rec = Recorder(out)
     rec.use_description(session)
-    stop = threading.Event()
-    old = {s: signal.signal(s, lambda *_: stop.set()) for s in (signal.SIGINT, signal.SIGTERM)}
-    t0 = time.monotonic()
-    subs = [
-        session.declare_subscriber(f"{keys.PREFIX}/**", rec.on_sample),
-        session.liveliness().declare_subscriber(f"{keys.PREFIX}/**", rec.on_token, history=True),
-    ]
-    print(f"grasp record: recording into {out} (Ctrl-C to stop)", flush=True)
     try:
-        stop.wait(args.seconds if args.seconds else None)
+        ran = rec.run(session, args.seconds, f"grasp record: recording into {out} (Ctrl-C to stop)")
     finally:
-        for s in subs:
-            s.undeclare()
         rec.close()
-        for s, h in old.items():
-            signal.signal(s, h)
-    return {"out": str(out), "seconds": round(time.monotonic() - t0, 1), "messages": rec.counts}
+    return {"out": str(out), "seconds": round(ran, 1), "messages": rec.counts}
 
 
 def add_parser(sub: argparse._SubParsersAction) -> None:

@@ -171,6 +171,15 @@ def _table(m: dict[str, tuple[dict, str]]) -> list[str]:
     ]
     for case, rate in sorted(pick.get("by_case", {}).items()):
         rows.append((f"  pick {case}", "-", _pct(rate), pick_cmd))
+    rows += _extra_rows(m)
+    lines = ["| | paper | ours | measured by |", "| --- | --- | --- | --- |"]
+    return lines + [f"| {a} | {b} | {c} | `{d}` |" for a, b, c, d in rows]
+
+
+def _extra_rows(m: dict[str, tuple[dict, str]]) -> list[tuple[str, str, str, str]]:
+    """Our rows the paper lacks: false positives, latency over the bus, faults survived."""
+    det, det_cmd = m["detector"]
+    rows = []
     rows.append(
         (
             "False positives per image, unknown objects (not in the paper)",
@@ -209,9 +218,7 @@ def _table(m: dict[str, tuple[dict, str]]) -> list[str]:
                 "grasp bench faults --json (then --faults-json FILE)",
             )
         )
-    lines = ["| | paper | ours | measured by |", "| --- | --- | --- | --- |"]
-    lines += [f"| {a} | {b} | {c} | `{d}` |" for a, b, c, d in rows]
-    return lines
+    return rows
 
 
 def report(args: argparse.Namespace) -> dict:

@@ -10,12 +10,9 @@ from __future__ import annotations
 
 import argparse
 import json
-import signal
-import threading
 
 import zenoh
 
-from grasp_bus import keys
 from grasp_operator.record import Views
 
 
@@ -60,21 +57,10 @@ def view(session: zenoh.Session, args: argparse.Namespace) -> dict:
     server = foxglove.start_server(name="zgrasp", host=args.host, port=args.port)
     live = LiveView()
     live.use_description(session)
-    stop = threading.Event()
-    old = {s: signal.signal(s, lambda *_: stop.set()) for s in (signal.SIGINT, signal.SIGTERM)}
-    subs = [
-        session.declare_subscriber(f"{keys.PREFIX}/**", live.on_sample),
-        session.liveliness().declare_subscriber(f"{keys.PREFIX}/**", live.on_token, history=True),
-    ]
-    print(f"grasp view: ws://{args.host}:{server.port} (Foxglove: Open connection)", flush=True)
     try:
-        stop.wait(args.seconds)
+        live.run(session, args.seconds, f"grasp view: ws://{args.host}:{server.port} (Foxglove)")
     finally:
-        for s in subs:
-            s.undeclare()
         server.stop()
-        for s, h in old.items():
-            signal.signal(s, h)
     return {"served": f"ws://{args.host}:{server.port}", "messages": live.counts}
 
 
