@@ -72,11 +72,19 @@ def test_object_out_of_reach_is_refused_without_motion(stack):
     )
 
 
-def test_missing_object_is_a_clear_error(stack):
+def test_missing_object_is_looked_for_across_the_workspace_then_a_clear_error(stack):
     stack.reset(3500, objects=["toroid"])
     res = stack.pick("cylinder")
-    assert not res.success and res.error.code == "not_found"
-    assert "no cylinder in view" in res.error.message
+    assert not res.success and res.error.code == "not_found", _explain(res)
+    msg = res.error.message
+    assert "no cylinder found from the observation pose nor from 4 more looks" in msg, msg
+    assert msg.count("over the workspace quarter at") == 4, msg
+    assert "first look: no cylinder in view (the detector saw: toroid" in msg, msg
+    assert [st.name for st in res.stages][-1] == "detect"
+    # the arm rests where the last look left it: nothing moves after the failure
+    q1 = stack.arm_q()
+    time.sleep(0.5)
+    assert np.allclose(stack.arm_q(), q1, atol=1e-4)
 
 
 @pytest.mark.parametrize(

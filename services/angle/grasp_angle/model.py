@@ -222,3 +222,26 @@ def load_checkpoint(path: str | os.PathLike, expect_input: str | None = None) ->
         raise CheckpointError(f"{path}: forward pass gives non-finite output")
     meta = {k: ckpt.get(k) for k in ("args", "epoch", "metrics", "created", "arch")}
     return LoadedModel(net=net, input=kind, model_id=model_id, path=path, meta=meta)
+
+
+def checkpoint_bytes(m: LoadedModel) -> bytes:
+    """The servable checkpoint of a loaded model as bytes (what WeightsReply carries).
+
+    Written from the weights in memory, so it is what is served even if the file on disk
+    has changed since; loading it gives the same model id.
+    """
+    import tempfile
+
+    with tempfile.TemporaryDirectory(prefix="grasp-angle-") as tmp:
+        path = Path(tmp) / "served.pt"
+        meta = m.meta or {}
+        save_checkpoint(
+            path,
+            m.net,
+            m.input,
+            m.model_id,
+            args=meta.get("args"),
+            epoch=meta.get("epoch") or 0,
+            metrics=meta.get("metrics"),
+        )
+        return path.read_bytes()

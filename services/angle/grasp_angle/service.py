@@ -13,10 +13,23 @@ import threading
 import numpy as np
 import zenoh
 
-from grasp_angle.model import INPUTS, CheckpointError, LoadedModel, load_checkpoint
+from grasp_angle.model import (
+    INPUTS,
+    CheckpointError,
+    LoadedModel,
+    checkpoint_bytes,
+    load_checkpoint,
+)
 from grasp_angle.presets import DEFAULT_TTA, TTA_MODES, predict, resize_crop
 from grasp_bus.errors import BusError, ErrorCode
-from grasp_bus.messages import AngleReply, AngleRequest, ReloadReply, ReloadRequest
+from grasp_bus.messages import (
+    AngleReply,
+    AngleRequest,
+    ReloadReply,
+    ReloadRequest,
+    WeightsReply,
+    WeightsRequest,
+)
 from grasp_bus.server import Handler, Service
 from grasp_robotics.images import image_to_array
 
@@ -95,6 +108,11 @@ class AngleEstimator:
         angle = float(predict(m.net, x[None], tta=self.tta)[0])
         return AngleReply(angle_deg=round(angle, 4), model=m.model_id)
 
+    def weights(self, req: WeightsRequest) -> WeightsReply:
+        """The checkpoint served for ``req.input``, as bytes (fine-tuning starts from it)."""
+        m = self.model(req.input)
+        return WeightsReply(model=m.model_id, input=m.input, checkpoint=checkpoint_bytes(m))
+
     def reload(self, req: ReloadRequest) -> ReloadReply:
         """Load, check and swap in a checkpoint; refuse (and keep the old one) if it fails."""
         with self._reload_lock:
@@ -131,6 +149,7 @@ class AngleService:
                     AngleRequest, estimator.estimate, max_payload=MAX_ESTIMATE_PAYLOAD
                 ),
                 "reload": Handler(ReloadRequest, estimator.reload, max_payload=16 * 1024),
+                "weights": Handler(WeightsRequest, estimator.weights, max_payload=1024),
             },
             workers=workers,
             instance=instance,

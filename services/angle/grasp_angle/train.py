@@ -3,7 +3,9 @@ r"""Train the angle CNN on grasp_sim angle crops (RGB or binary input).
     python -m grasp_angle.train --input rgb --data data/angle --data data/angle_s1 \
         --epochs 60 --out runs/angle_rgb --export services/angle/grasp_angle/weights/angle_rgb.pt
 
-Validation uses the ``test`` split of the --data folders (never trained on). The run folder
+Validation uses the ``test`` split of the --data folders (or of --val; never trained on).
+``--init W`` fine-tunes from a servable checkpoint instead of training from scratch, and
+``--baseline W`` scores another checkpoint on the same validation crops. The run folder
 gets last.pt (full state, for --resume), best.pt (servable, best validation MAE) and
 log.jsonl; --export copies best.pt where the service loads it from.
 """
@@ -84,6 +86,29 @@ def get_args_parser() -> argparse.ArgumentParser:
         default="dihedral",
         help="test-time augmentation for the final validation (the eval preset)",
     )
+    p.add_argument(
+        "--val",
+        action="append",
+        type=Path,
+        default=None,
+        help="validate on the test split of these folders only (default: every --data)",
+    )
+    p.add_argument(
+        "--init", type=Path, default=None, help="fine-tune: start from this servable checkpoint"
+    )
+    p.add_argument(
+        "--keep",
+        choices=["best", "last"],
+        default="best",
+        help="best.pt is the epoch of best validation MAE, or the last epoch (then the "
+        "validation crops never choose the weights, and compare fairly with --baseline)",
+    )
+    p.add_argument(
+        "--baseline",
+        type=Path,
+        default=None,
+        help="also score this checkpoint on the same validation crops (with --tta)",
+    )
     p.add_argument("--out", type=Path, default=None, help="run folder (default runs/angle_<input>)")
     p.add_argument("--export", type=Path, default=None, help="copy best.pt here at the end")
     p.add_argument("--resume", type=Path, default=None, help="continue from a last.pt")
@@ -104,7 +129,7 @@ class TrainState:
 
 
 def load_data(
-    data: list[Path], input_kind: str
+    data: list[Path], input_kind: str, val: list[Path] | None = None
 ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
     """Train crops as stored and validation crops already as network input.
 
@@ -112,7 +137,7 @@ def load_data(
     training crops stay RGB because the augmentation converts them after each random flip.
     """
     train_x, train_y = load_crops(data, "train")
-    val_rgb, val_y = load_crops(data, "test")
+    val_rgb, val_y = load_crops(val or data, "test")
     val_x = np.stack([to_input(c, input_kind) for c in val_rgb])
     log.info("train %d crops, validation %d crops (%s)", len(train_x), len(val_x), input_kind)
     return train_x, train_y, val_x, val_y
@@ -125,6 +150,9 @@ def build_state(args: argparse.Namespace, n_train: int, rng: np.random.Generator
     exactly where last.pt stopped.
     """
     net = AngleNet(channels=in_channels(args.input))
+    if args.init:  # fine-tuning: the architecture and weights of a servable checkpoint
+        net = load_checkpoint(args.init, expect_input=args.input).net
+        net.train()
     opt = torch.optim.AdamW(net.parameters(), lr=args.lr, weight_decay=args.weight_decay)
     steps = (n_train + args.batch_size - 1) // args.batch_size
     sched = torch.optim.lr_scheduler.OneCycleLR(
@@ -207,8 +235,8 @@ def train_epochs(
             logf.write(json.dumps(row) + "\n")
             logf.flush()
             bar.set_postfix(loss=f"{loss:.5f}", val_mae=f"{val['mae_deg']:.3f}")
-            if val["mae_deg"] < state.best:
-                state.best = val["mae_deg"]
+            if val["mae_deg"] < state.best or args.keep == "last":
+                state.best = min(state.best, val["mae_deg"])
                 save_checkpoint(
                     out / "best.pt",
                     state.net,
@@ -254,7 +282,14 @@ def finish(
     if args.export:
         args.export.parent.mkdir(parents=True, exist_ok=True)
         shutil.copyfile(out / "best.pt", args.export)
-    return {
+    baseline = {}
+    if args.baseline:
+        base = load_checkpoint(args.baseline, expect_input=args.input)
+        baseline = {
+            "baseline_model": base.model_id,
+            "baseline_val": error_stats(predict(base.net, val_x, tta=args.tta), val_y),
+        }
+    return baseline | {
         "input": args.input,
         "model": best_model.model_id,
         "best_epoch": meta["epoch"],
@@ -276,10 +311,11 @@ def main(argv: list[str] | None = None) -> int:
     out = args.out or Path(f"runs/angle_{args.input}")
     out.mkdir(parents=True, exist_ok=True)
 
-    sets = load_data(data, args.input)
+    sets = load_data(data, args.input, args.val)
     state = build_state(args, len(sets[0]), rng)
     hparams = {k: (str(v) if isinstance(v, Path) else v) for k, v in vars(args).items()}
     hparams["data"] = [str(d) for d in data]
+    hparams["val"] = [str(d) for d in args.val] if args.val else None
     hparams["train_crops"] = len(sets[0])
 
     t0 = time.monotonic()

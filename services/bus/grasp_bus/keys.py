@@ -112,6 +112,7 @@ DETECTOR_DETECTIONS = key("detector", "detections")
 # Angle
 ANGLE_ESTIMATE = key("angle", "estimate")
 ANGLE_RELOAD = key("angle", "reload")
+ANGLE_WEIGHTS = key("angle", "weights")  # the served checkpoint's bytes (fine-tuning)
 
 # Planner
 PLANNER_GRASP = key("planner", "grasp")

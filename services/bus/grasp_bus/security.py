@@ -105,7 +105,7 @@ ROLES: dict[str, Role] = {
         call=space("planner")
         + res("sim", *SIM_READS, "reset", "stop")
         + res("detector", "detect")
-        + res("angle", "estimate", "reload"),
+        + res("angle", "estimate", "reload", "weights"),
         # and record: every tap, and the heartbeats
         subscribe=[
             keys.SIM_FRAME,

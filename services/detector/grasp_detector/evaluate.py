@@ -32,6 +32,7 @@ from grasp_detector.detect import (
     make_detector,
 )
 from grasp_detector.figures import write_figures
+from grasp_detector.hardcases import case_figure, case_metrics, recall_by_truncation
 from grasp_detector.metrics import (
     TRUNCATION_IGNORE,
     metrics_on_distractors,
@@ -42,13 +43,40 @@ from grasp_detector.metrics import (
 log = logging.getLogger("grasp-detector.evaluate")
 
 
-def generate(n: int, seed: int, out: Path, distractor_p: float) -> Path:
-    """A fresh test set from the sim (all ``n`` images in test.json)."""
+def generate(n: int, seed: int, out: Path, distractor_p: float, hard: str | None = None) -> Path:
+    """A fresh test set from the sim (all ``n`` images in test.json); every one ``hard`` if given."""
     os.environ.setdefault("MUJOCO_GL", "egl")
     from grasp_sim.dataset import make_detection
 
-    make_detection(n, n, seed, out, distractor_p=distractor_p, progress=False)
+    extra = {"hard_p": 1.0, "hard_cases": (hard,)} if hard else {}
+    make_detection(n, n, seed, out, distractor_p=distractor_p, progress=False, **extra)
     return out
+
+
+def hard_case_seed(seed: int, k: int) -> int:
+    """The sim seed of hard case number ``k`` (HARD_CASES order) for an evaluation at ``seed``."""
+    return seed + 10 + k
+
+
+def evaluate_hard_cases(
+    detector: Detector, n: int, seed: int, tmp: Path, threshold: float, out_dir: Path | None
+) -> dict:
+    """``n`` scenes of each hard case (grasp_sim.hard), each case's metrics and figure."""
+    from grasp_detector.engine import load_split
+    from grasp_sim.hard import HARD_CASES
+
+    res = {}
+    for k, case in enumerate(HARD_CASES):
+        s = hard_case_seed(seed, k)
+        data = load_split(generate(n, s, tmp / f"hard_{case}", 0.3, case), "test")
+        preds, _ = run_detector(detector, data.images)
+        m = case_metrics(data, preds, threshold) | {"seed": s}
+        if out_dir is not None:
+            out_dir.mkdir(parents=True, exist_ok=True)
+            path = out_dir / f"hard_{case}.png"
+            m["figure"] = case_figure(data, preds, m, path, case, detector.model_id, threshold)
+        res[case] = m
+    return res
 
 
 def evaluate_detector(
@@ -69,6 +97,7 @@ def evaluate_detector(
         dpreds, _ = run_detector(detector, distractor_data.images)
         res |= metrics_on_distractors(distractor_data, dpreds, threshold, truncation_ignore)
     res |= {"model": detector.model_id, "score_threshold": threshold}
+    res["recall_by_truncation"] = recall_by_truncation(data, preds, threshold)
     res |= detail
     res["inference_ms_p50"] = round(float(np.median(ms)), 2)
     if out_dir is not None:
@@ -104,6 +133,12 @@ def get_args_parser() -> argparse.ArgumentParser:
         type=int,
         default=100,
         help="scenes that all hold distractors (seed S+1), for false positives; 0 = skip",
+    )
+    p.add_argument(
+        "--hard-n",
+        type=int,
+        default=100,
+        help="scenes of each hard case (grasp_sim.hard; case k at seed S+10+k); 0 = skip",
     )
     p.add_argument("--score-threshold", type=float, default=DEFAULT_SCORE_THRESHOLD)
     p.add_argument(
@@ -147,6 +182,10 @@ def main(argv: list[str] | None = None) -> int:
             args.model,
             None if args.truncation_ignore >= 1 else args.truncation_ignore,
         )
+        if args.hard_n > 0:
+            res["hard_cases"] = evaluate_hard_cases(
+                detector, args.hard_n, args.seed, Path(tmp), args.score_threshold, args.out
+            )
     res["seed"] = None if args.data is not None else args.seed
     res["data"] = str(args.data) if args.data is not None else f"sim seed {args.seed}"
     print_report(res, args.json)

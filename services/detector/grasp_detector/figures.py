@@ -73,6 +73,18 @@ def plot_examples(
             ax.add_patch(
                 Rectangle((x1, y1), x2 - x1, y2 - y1, fill=False, ec="#888888", lw=1, ls="--")
             )
+        for x1, y1, x2, y2 in p.get("subject", ()):  # a hard case's subject: its true box
+            ax.add_patch(
+                Rectangle(
+                    (x1 - 2, y1 - 2),
+                    x2 - x1 + 4,
+                    y2 - y1 + 4,
+                    fill=False,
+                    ec="#ffd000",
+                    lw=1.2,
+                    ls="--",
+                )
+            )
         for box, lab, s in zip(p["boxes"], p["labels"], p["scores"], strict=True):
             if s < threshold:
                 continue

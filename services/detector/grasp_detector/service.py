@@ -117,10 +117,12 @@ class DetectorService:
             instance=self.instance,
         )
 
-    def run(self, rgb: np.ndarray, seq: int = 0, stamp: float = 0.0) -> DetectReply:
-        """Detect in one image and wrap the result as a reply."""
+    def run(
+        self, rgb: np.ndarray, seq: int = 0, stamp: float = 0.0, min_score: float | None = None
+    ) -> DetectReply:
+        """Detect in one image (down to ``min_score`` if given) and wrap the result as a reply."""
         t = time.perf_counter()
-        dets = self.detector.detect(rgb)
+        dets = self.detector.detect(rgb, min_score)
         ms = (time.perf_counter() - t) * 1000
         return DetectReply(
             detections=dets,
@@ -137,7 +139,7 @@ class DetectorService:
             self.stats["queries"] += 1
             self._queries_active += 1
         try:
-            return self.run(rgb, seq=req.seq, stamp=req.image.stamp)
+            return self.run(rgb, seq=req.seq, stamp=req.image.stamp, min_score=req.min_score)
         finally:
             with self._lock:
                 self._queries_active -= 1

@@ -51,8 +51,8 @@ from grasp_detector.verifier import (
 
 log = logging.getLogger("grasp-detector.verifier")
 
-TRUNCATION_TRAIN = 0.6  # known objects cut more than this by the frame are not trained on
-# (a little beyond the evaluation's 0.5, so objects near that line are still recognised)
+TRUNCATION_TRAIN = 0.8  # known objects cut more than this by the frame are not trained on
+# (issue 15: objects a quarter in view must be labelled; a little beyond, so those near 0.75 are)
 WARMUP_STEPS = 100
 FINAL_LR_FRACTION = 0.02  # of the peak learning rate, at the end of the budget
 

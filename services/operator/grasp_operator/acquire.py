@@ -1,6 +1,7 @@
 """The paper's Acquisition: an angle dataset from the detector's crops in the live sim.
 
-``retrain`` then trains the angle network on it and hot-reloads the angle service.
+``retrain`` then fine-tunes the served angle network on it and hot-reloads the angle service
+when the result is no worse than the served model on the same held-out crops.
 
 Each sample is a fresh seeded scene seen from the observation pose: the detector's box of the
 parallelepiped is cropped by grasp_robotics.crops (exactly as the planner crops it for the angle
@@ -39,6 +40,8 @@ from grasp_bus.messages import (
     ResetRequest,
     SceneReply,
     TruthReply,
+    WeightsReply,
+    WeightsRequest,
 )
 from grasp_robotics.crops import binarize, image_angle_deg, square_crop
 from grasp_robotics.images import image_to_array
@@ -151,34 +154,54 @@ def _train(
     return subprocess.CompletedProcess(cmd, p.returncode, "".join(out), None)
 
 
+def served_weights(session: zenoh.Session, kind: str, path: Path, timeout: float) -> str:
+    """Fetch the checkpoint grasp-angle serves for ``kind`` into ``path``; its model id."""
+    rep = call(session, keys.ANGLE_WEIGHTS, WeightsRequest(input=kind), WeightsReply, timeout)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    path.write_bytes(rep.checkpoint)
+    return rep.model
+
+
+def _train_command(args: argparse.Namespace, run: Path, weights: Path, served: Path) -> list[str]:
+    """The grasp_angle.train command line: fine-tune (or from scratch), scored on acquired crops.
+
+    The validation crops are the acquired test crops only, and the served model is scored on
+    the same crops (``--baseline``).
+    """
+    scratch = getattr(args, "from_scratch", False)
+    cmd = [sys.executable, "-m", "grasp_angle.train", "--input", args.input]
+    cmd += ["--epochs", str(args.epochs), "--out", str(run), "--export", str(weights)]
+    cmd += ["--baseline", str(served)]
+    if not scratch:
+        cmd += ["--init", str(served), "--lr", str(getattr(args, "lr", 5e-4)), "--keep", "last"]
+    for d in [*args.data, *(getattr(args, "mix", None) or [])]:
+        cmd += ["--data", str(d)]
+    for d in args.data:  # the held-out crops are the acquired ones, whatever is mixed in
+        cmd += ["--val", str(d)]
+    if args.max_minutes:
+        cmd += ["--max-minutes", str(args.max_minutes)]
+    return cmd
+
+
 def retrain(
     session: zenoh.Session,
     args: argparse.Namespace,
     on_progress: Callable[[int, int], None] | None = None,
 ) -> dict:
-    """Train the angle network on acquired data and hot-reload the angle service with it.
+    """Fine-tune the served angle network on acquired crops; hot-reload it if it is no worse.
 
+    The served checkpoint comes over the bus (grasp/angle/v2/weights). Training starts from
+    it (``--from-scratch`` trains a fresh network instead), optionally with other datasets
+    mixed in (``--mix``), and keeps its last epoch. The result is accepted only if its MAE on
+    the acquired test crops is at most the served model's on the same crops (and at most
+    ``--accept-mae`` when given); the reply gives both figures either way.
     ``on_progress(epochs_done, epochs)`` follows the run's log.jsonl while it trains.
     """
     run = Path(args.out).resolve()
     weights = run / f"retrained_{args.input}.pt"
-    cmd = [
-        sys.executable,
-        "-m",
-        "grasp_angle.train",
-        "--input",
-        args.input,
-        "--epochs",
-        str(args.epochs),
-        "--out",
-        str(run),
-        "--export",
-        str(weights),
-    ]
-    for d in args.data:
-        cmd += ["--data", str(d)]
-    if args.max_minutes:
-        cmd += ["--max-minutes", str(args.max_minutes)]
+    served = run / f"served_{args.input}.pt"
+    served_id = served_weights(session, args.input, served, args.timeout)
+    cmd = _train_command(args, run, weights, served)
     t0 = time.monotonic()
     proc = _train(cmd, run, args.epochs, on_progress)
     if proc.returncode != 0:
@@ -188,11 +211,18 @@ def retrain(
     lines = [ln for ln in proc.stdout.strip().splitlines() if ln.startswith("{")]
     metrics = json.loads(lines[-1]) if lines else {}
     mae = metrics.get("val", {}).get("mae_deg")
-    if mae is None or mae > args.accept_mae:
+    base = metrics.get("baseline_val", {}).get("mae_deg")
+    n = metrics.get("val", {}).get("n")
+    figures = (
+        f"{mae} deg against the served {served_id}'s {base} deg on the same {n} held-out crops"
+    )
+    cap = getattr(args, "accept_mae", None)
+    if mae is None or base is None or mae > base or (cap is not None and mae > cap):
+        why = f" and above --accept-mae {cap}" if cap is not None and mae and mae > cap else ""
         raise BusError(
             ErrorCode.FAILED,
-            f"not reloaded: the retrained model's validation MAE is "
-            f"{mae} deg, above --accept-mae {args.accept_mae} (weights kept at {weights})",
+            f"not reloaded: the retrained model's validation MAE is {figures}{why}; "
+            f"still serving {served_id} (new weights kept at {weights})",
         )
     # every replica serves the new weights, not just the one a plain call would reach
     insts = [keys.instance_of(k) for k in alive_instances(session, "angle", timeout=2.0)]
@@ -208,6 +238,11 @@ def retrain(
         "instances": {i: r.model for i, r in reloaded.items()},
         "weights": str(weights),
         "train_seconds": round(time.monotonic() - t0, 1),
+        "mode": "from scratch" if getattr(args, "from_scratch", False) else "fine-tuned",
+        "val_mae_deg": mae,
+        "served_val_mae_deg": base,
+        "held_out_crops": n,
+        "accepted": f"retrained MAE {figures}",
         "metrics": metrics,
         "model": rep.model,
         "previous": rep.previous,

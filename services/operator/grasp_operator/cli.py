@@ -193,19 +193,35 @@ def _add_acquisition_parsers(sub: argparse._SubParsersAction) -> None:
     a.add_argument("--no-progress", action="store_true")
     a.set_defaults(fn=cmd_acquire)
     t = sub.add_parser(
-        "retrain-angle", help="train the angle network on acquired data, hot-reload it"
+        "retrain-angle",
+        help="fine-tune the served angle network on acquired data; hot-reload it if no worse",
     )
-    t.add_argument("--data", action="append", required=True, help="dataset folder (repeatable)")
+    t.add_argument(
+        "--data", action="append", required=True, help="acquired dataset folder (repeatable)"
+    )
+    t.add_argument(
+        "--mix",
+        action="append",
+        default=[],
+        help="also train on this dataset's train split, e.g. the original data/angle "
+        "(repeatable; validation stays the acquired test crops)",
+    )
     t.add_argument("--input", choices=["rgb", "binary"], default="rgb")
     t.add_argument("--epochs", type=int, default=30)
+    t.add_argument("--lr", type=float, default=5e-4, help="peak learning rate of the fine-tune")
+    t.add_argument(
+        "--from-scratch",
+        action="store_true",
+        help="train a fresh network instead of fine-tuning the served one",
+    )
     t.add_argument("--max-minutes", type=float, default=None)
     t.add_argument("--out", default="out/angle-retrained", help="training run folder")
     t.add_argument(
         "--accept-mae",
         type=float,
-        default=1.5,
-        help="hot-reload only if the validation MAE (test split of --data) is at most "
-        "this many degrees (default %(default)s)",
+        default=None,
+        help="also require the validation MAE to be at most this many degrees "
+        "(it must always be no worse than the served model's on the same crops)",
     )
     t.set_defaults(fn=cmd_retrain)
 

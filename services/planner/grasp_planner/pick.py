@@ -61,6 +61,7 @@ from grasp_planner.decisions import (
     look_pose,
     world_yaw,
 )
+from grasp_planner.search import CANDIDATE_SCORE, MAX_LOOKS, candidate_looks, quarter_looks
 from grasp_planner.trajectory import Limits, Plan, chain, hold, plan
 from grasp_robotics.crops import square_crop
 from grasp_robotics.images import image_to_array
@@ -132,11 +133,11 @@ class Picker:
                 service="requester",
             )
 
-    def _detect(self, frame: Frame) -> DetectReply:
+    def _detect(self, frame: Frame, min_score: float | None = None) -> DetectReply:
         return call_retry(
             self.session,
             keys.DETECTOR_DETECT,
-            DetectRequest(image=frame.image, seq=frame.seq),
+            DetectRequest(image=frame.image, seq=frame.seq, min_score=min_score),
             DetectReply,
             timeout=self.t.detect,
             startup=1.0,
@@ -328,11 +329,44 @@ class Picker:
             self._look(run)
 
     def _detect_target(self, run: PickRun) -> None:
-        dets = self._perceive(run, self._detect, run.frame)
+        """The target in the first frame, or else in one of the further looks (search.py)."""
+        dets = self._perceive(run, self._detect, run.frame, CANDIDATE_SCORE)
         run.res.models["detector"] = dets.model
-        run.target = choose(dets.detections, run.req.object)
+        found = ""
+        try:
+            run.target = choose(dets.detections, run.req.object)
+        except BusError as err:
+            if err.code != ErrorCode.NOT_FOUND:
+                raise
+            found = self._search(run, dets.detections, err)
         t = run.target
-        run.detail = f"{t.label} {t.score:.2f} at {[round(v) for v in t.box]}"
+        run.detail = f"{t.label} {t.score:.2f} at {[round(v) for v in t.box]}{found}"
+
+    def _search(self, run: PickRun, dets: list[Detection], first: BusError) -> str:
+        """Look from the weak candidates, then the workspace quarters, until the target shows."""
+        name, seen, looked = run.req.object, [], []
+        args = (run.kin, run.desc)
+        queue = candidate_looks(*args, run.frame.camera, dets, name, run.z_obj, run.q, seen)
+        quarters = quarter_looks(*args, run.q)
+        while (queue or quarters) and len(looked) < MAX_LOOKS:
+            look = queue.pop(0) if queue else quarters.pop(0)
+            self._move(run, self._plan(run, run.q, look.q), look=True)
+            looked.append(look.describe())
+            reply = self._perceive(run, self._detect, run.frame, CANDIDATE_SCORE)
+            try:
+                run.target = choose(reply.detections, name)
+                return f", found on look {len(looked) + 1}, {looked[-1]} m"
+            except BusError as err:
+                if err.code != ErrorCode.NOT_FOUND:
+                    raise
+            cam = run.frame.camera
+            queue += candidate_looks(*args, cam, reply.detections, name, run.z_obj, run.q, seen)
+        raise BusError(
+            ErrorCode.NOT_FOUND,
+            f"no {name} found from the observation pose nor from {len(looked)} more looks "
+            f"({'; '.join(looked) or 'none reachable'}, m); "
+            f"first look: {first.message}",
+        )
 
     def _locate_target(self, run: PickRun) -> None:
         self._where(run, run.frame, run.target)
@@ -349,7 +383,13 @@ class Picker:
         frame = run.frame
         dets = self._perceive(run, self._detect, frame)
         expect = world_to_pixel(frame.camera, np.array([run.xy[0], run.xy[1], run.z_obj]))
-        run.target = choose(dets.detections, run.req.object, near=expect)
+        try:
+            run.target = choose(dets.detections, run.req.object, near=expect)
+        except BusError as err:  # seen before, not from above: keep the first estimate
+            if err.code != ErrorCode.NOT_FOUND:
+                raise
+            run.detail = f"kept the first estimate: {err.message} from above"
+            return
         self._where(run, frame, run.target)
         run.detail = f"({run.xy[0]:.3f}, {run.xy[1]:.3f}) m"
 

@@ -171,6 +171,10 @@ def _build_hex(b, m, circ=0.025, half_h=0.02):
         g.quat = quat_z(i * math.pi / 3)
 
 
+def _build_disc(b, m):
+    _geom(b, "distractor5", mujoco.mjtGeom.mjGEOM_CYLINDER, (0.032, 0.007), m)
+
+
 OBJECT_SPECS: dict[str, ObjectSpec] = {
     s.name: s
     for s in (
@@ -212,6 +216,8 @@ OBJECT_SPECS: dict[str, ObjectSpec] = {
             0.07,
             _build_hex,
         ),
+        # a flat disc (a puck): seen from above, a cylinder is a disc too (issue 15)
+        ObjectSpec("distractor5", "distractor", (0.032, 0.014), 0.032, 0.007, 0.04, _build_disc),
     )
 }
 DISTRACTORS = tuple(n for n, s in OBJECT_SPECS.items() if s.kind == "distractor")

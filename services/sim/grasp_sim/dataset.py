@@ -16,7 +16,6 @@ import argparse
 import json
 import os
 import time
-from dataclasses import dataclass
 from pathlib import Path
 
 import cv2
@@ -25,8 +24,18 @@ from tqdm import tqdm
 
 from grasp_robotics.crops import binarize, image_angle_deg, square_crop
 from grasp_robotics.kinematics import Scara
+from grasp_sim.hard import HARD_CASES, HardView, draw_hard_view, occlusion
 from grasp_sim.render import FrameRenderer, mask_box, object_masks
-from grasp_sim.scene import SceneSpec
+from grasp_sim.views import (  # noqa: F401  (re-exported: the dataset's documented names)
+    DEFAULT_MAX_DISTRACTORS,
+    WIDE_ZOOM,
+    DetectionView,
+    camera_pose,
+    draw_detection_view,
+    render_view,
+    scene_seed,
+    truncations,
+)
 from grasp_sim.world import MAX_DISTRACTORS, OBJECT_CLASSES, World
 
 CATEGORIES = [
@@ -34,65 +43,6 @@ CATEGORIES = [
 ]
 CATEGORY_IDS = {c["name"]: c["id"] for c in CATEGORIES}
 MIN_VISIBLE_PIXELS = 25  # smaller slivers are not annotated (nor expected to be detected)
-WIDE_ZOOM = 2  # the truncation render sees twice the frame's field of view
-DEFAULT_MAX_DISTRACTORS = 2  # also what datasets whose summary.json does not say it used
-
-
-def truncations(
-    world: World, renderer: FrameRenderer, names: list[str], size: int
-) -> dict[str, float]:
-    """Fraction of each named object that lies outside the frame (0 = fully in view).
-
-    From a segmentation render with twice the field of view (render_segmentation_wide): the
-    frame is its central half. Occlusion by other objects is the same in both, so the ratio
-    measures only the cut by the image border. An object seen only in the frame (tiny in the
-    wide render) gets 0.
-    """
-    seg = renderer.render_segmentation_wide(world, WIDE_ZOOM)
-    masks = object_masks(world, seg)
-    lo = (size - size // WIDE_ZOOM) // 2
-    hi = lo + size // WIDE_ZOOM
-    out = {}
-    for n in names:
-        m = masks.get(n)
-        total = int(m.sum()) if m is not None else 0
-        if total == 0:
-            out[n] = 0.0
-            continue
-        inside = int(m[lo:hi, lo:hi].sum())
-        out[n] = round(1.0 - inside / total, 4)
-    return out
-
-
-def scene_seed(seed: int, index: int) -> int:
-    """The scene seed of image ``index`` of a dataset made with ``seed`` (stable, documented)."""
-    return int(np.random.SeedSequence([seed, index]).generate_state(1, np.uint64)[0] >> 1)
-
-
-def camera_pose(
-    world: World, kin: Scara, rng: np.random.Generator, height: tuple[float, float], spread: float
-) -> np.ndarray:
-    """An arm pose near the observation pose: TCP moved by up to ``spread`` m, new height, yaw."""
-    x0, y0, _, _ = kin.fk(world.observation_pose())
-    for _ in range(20):
-        x = x0 + rng.uniform(-spread, spread)
-        y = y0 + rng.uniform(-spread, spread)
-        z = rng.uniform(*height)
-        yaw = rng.uniform(-np.pi, np.pi)
-        try:
-            return kin.ik(x, y, z, yaw)
-        except ValueError:
-            continue
-    return world.observation_pose()
-
-
-def render_view(
-    world: World, renderer: FrameRenderer, q: np.ndarray
-) -> tuple[np.ndarray, np.ndarray]:
-    """Put the arm at ``q`` and render RGB and segmentation."""
-    world.teleport_arm(q)
-    g = renderer.snapshot(world, segmentation=True)
-    return renderer.render(g), renderer.render_segmentation(g)
 
 
 def _coco(images: list[dict], anns: list[dict], seed: int, split: str) -> dict:
@@ -107,45 +57,6 @@ def _coco(images: list[dict], anns: list[dict], seed: int, split: str) -> dict:
         "categories": CATEGORIES,
         "licenses": [],
     }
-
-
-@dataclass(frozen=True)
-class DetectionView:
-    """One detection image before rendering: its scene and the arm pose it is seen from."""
-
-    scene: SceneSpec
-    arm_q: np.ndarray
-
-
-def draw_detection_view(
-    world: World,
-    seed: int,
-    distractor_p: float = 0.3,
-    max_distractors: int = DEFAULT_MAX_DISTRACTORS,
-    distractors: int | None = None,
-) -> DetectionView:
-    """The scene and camera pose of the detection image whose scene seed is ``seed``.
-
-    A pure function of its arguments: which classes are present (each with p 0.85, at least
-    one), how many distractors (with p ``distractor_p``, 1..``max_distractors``) and the camera
-    pose come from ``default_rng(seed)``; the scene itself is scene.draw_scene(seed, ...),
-    with its own generator. ``distractors``, when a dataset record already gives the count,
-    is used instead of the drawn one; every draw is still made, so the rest is the same.
-    """
-    rng = np.random.default_rng(seed)
-    present = [c for c in OBJECT_CLASSES if rng.random() < 0.85] or [
-        str(rng.choice(OBJECT_CLASSES))
-    ]
-    if distractors is None:
-        k = int(rng.integers(1, max_distractors + 1)) if rng.random() < distractor_p else 0
-    else:
-        k = int(distractors)
-        rng.random()  # the draw that decides whether the scene has distractors
-        if k:
-            rng.integers(1, max_distractors + 1)  # the draw of their count
-    scene = world.draw(seed, objects=present, distractors=k)
-    q = camera_pose(world, world.kinematics(), rng, (0.22, 0.40), 0.04)
-    return DetectionView(scene=scene, arm_q=q)
 
 
 def _image_record(
@@ -196,6 +107,30 @@ def _annotations(
     return anns
 
 
+def _hard_case(scene: int, hard_p: float, cases: tuple[str, ...]) -> str | None:
+    """Whether image of scene seed ``scene`` is a hard case, and which (its own generator)."""
+    if hard_p <= 0 or not cases:
+        return None
+    rng = np.random.default_rng([scene, 1515])
+    if rng.random() >= hard_p:
+        return None
+    return cases[int(rng.integers(len(cases)))]
+
+
+def _mark_subject(
+    world: World, renderer: FrameRenderer, hard: HardView, record: dict, anns: list[dict]
+) -> None:
+    """Tag a hard-case image's record and its subject's annotation (if it is annotated)."""
+    record["hard_case"], record["subject"] = hard.case, hard.subject
+    cid = CATEGORY_IDS[hard.subject]
+    for a in anns:
+        if a["category_id"] == cid:
+            a["subject"] = True
+            if hard.case == "occluded" and hard.occluder:
+                a["occlusion"] = occlusion(world, renderer, hard.subject, hard.occluder)
+    record["subject_annotated"] = any(a.get("subject") for a in anns)
+
+
 def make_detection(
     n: int,
     test: int,
@@ -204,8 +139,14 @@ def make_detection(
     distractor_p: float = 0.3,
     progress: bool = True,
     max_distractors: int = DEFAULT_MAX_DISTRACTORS,
+    hard_p: float = 0.0,
+    hard_cases: tuple[str, ...] = HARD_CASES,
 ) -> dict:
     """Write ``n`` images with COCO annotations; the last ``test`` form test.json.
+
+    With probability ``hard_p`` an image is one of ``hard_cases`` (grasp_sim.hard) instead;
+    its record says which (``hard_case``) and about which object (``subject``), and that
+    object's annotation carries ``subject: true`` (and ``occlusion`` in the occluded case).
 
     Each annotation also carries ``truncation`` (the fraction of the object outside the
     frame, see truncations()); each image record carries ``unknown_boxes``, the visible boxes
@@ -222,8 +163,12 @@ def make_detection(
     splits: dict[str, tuple[list, list]] = {"train": ([], []), "test": ([], [])}
     ann_id = 0
     t0 = time.monotonic()
+    hard_count = dict.fromkeys(hard_cases, 0)
     for i in tqdm(range(n), desc="detection", unit="img", disable=not progress):
-        view = draw_detection_view(world, scene_seed(seed, i), distractor_p, max_distractors)
+        s = scene_seed(seed, i)
+        case = _hard_case(s, hard_p, hard_cases)
+        hard = draw_hard_view(world, renderer, s, case) if case else None
+        view = hard.view if hard else draw_detection_view(world, s, distractor_p, max_distractors)
         world.apply(view.scene)
         rgb, seg = render_view(world, renderer, view.arm_q)
         record, masks = _image_record(world, i, view, rgb, seg)
@@ -231,6 +176,9 @@ def make_detection(
         imgs, anns = splits["test" if i >= n - test else "train"]
         imgs.append(record)
         new = _annotations(world, renderer, i, masks, rgb.shape[0], ann_id + 1)
+        if hard:
+            hard_count[hard.case] += 1
+            _mark_subject(world, renderer, hard, record, new)
         ann_id += len(new)
         anns += new
     renderer.close()
@@ -246,6 +194,8 @@ def make_detection(
         "seed": seed,
         "distractor_p": distractor_p,
         "max_distractors": max_distractors,
+        "hard_p": hard_p,
+        "hard_cases": hard_count,
         "seconds": round(time.monotonic() - t0, 1),
         "out": str(out),
     }
@@ -343,8 +293,23 @@ def main(argv: list[str] | None = None) -> int:
         help=f"detection: at most this many distractors in a scene that has them "
         f"(1..{MAX_DISTRACTORS})",
     )
+    p.add_argument(
+        "--hard-p",
+        type=float,
+        default=0.0,
+        help="detection: fraction of images that are hard cases (grasp_sim.hard)",
+    )
+    p.add_argument(
+        "--hard-cases",
+        default=",".join(HARD_CASES),
+        help=f"detection: comma-separated hard cases to draw from ({', '.join(HARD_CASES)})",
+    )
     p.add_argument("--no-progress", action="store_true")
     args = p.parse_args(argv)
+    cases = tuple(c for c in args.hard_cases.split(",") if c)
+    bad = [c for c in cases if c not in HARD_CASES]
+    if bad or not 0 <= args.hard_p <= 1:
+        p.error(f"--hard-cases must come from {HARD_CASES} and --hard-p lie in [0, 1]; got {bad}")
     os.environ.setdefault("MUJOCO_GL", "egl")
     try:
         if args.kind == "detection":
@@ -356,6 +321,8 @@ def main(argv: list[str] | None = None) -> int:
                 args.distractor_p,
                 progress=not args.no_progress,
                 max_distractors=args.max_distractors,
+                hard_p=args.hard_p,
+                hard_cases=cases,
             )
         else:
             summary = make_angle(

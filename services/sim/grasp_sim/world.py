@@ -16,7 +16,8 @@ from __future__ import annotations
 
 import logging
 import math
-from collections.abc import Sequence
+from collections.abc import Iterator, Sequence
+from contextlib import contextmanager
 from dataclasses import dataclass
 
 import mujoco
@@ -198,6 +199,23 @@ class World:
         self.data.qvel[ids.arm_dof] = 0.0
         self.set_arm_target(q)
         mujoco.mj_forward(self.model, self.data)
+
+    @contextmanager
+    def lifted_away(self, name: str) -> Iterator[None]:
+        """Take object ``name`` out of view for a render, then put it back (no physics step).
+
+        For measuring occlusion (grasp_sim.hard.occlusion): the other objects stay exactly
+        where they are.
+        """
+        adr = self._ids[self.gripper].obj_qpos[name]
+        saved = self.data.qpos[adr : adr + 3].copy()
+        self.data.qpos[adr : adr + 3] = [0.0, 0.0, -5.0]
+        mujoco.mj_forward(self.model, self.data)
+        try:
+            yield
+        finally:
+            self.data.qpos[adr : adr + 3] = saved
+            mujoco.mj_forward(self.model, self.data)
 
     # ------------------------------------------------------------------ gripper
     def set_gripper(self, command: str) -> None:

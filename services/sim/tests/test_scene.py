@@ -100,9 +100,9 @@ def test_poses_override_only_the_named_object() -> None:
 
 
 def test_distractor_limit_is_the_pool() -> None:
-    assert MAX_DISTRACTORS == len(DISTRACTORS) == 5
+    assert MAX_DISTRACTORS == len(DISTRACTORS) == 6
     assert len(draw_scene(4, distractors=MAX_DISTRACTORS).distractors) == MAX_DISTRACTORS
-    with pytest.raises(ValueError, match=r"distractors must be in \[0, 5\]"):
+    with pytest.raises(ValueError, match=r"distractors must be in \[0, 6\]"):
         draw_scene(4, distractors=MAX_DISTRACTORS + 1)
     with pytest.raises(ValueError, match="gripper"):
         draw_scene(4, "four")

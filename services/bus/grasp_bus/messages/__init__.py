@@ -59,6 +59,8 @@ from grasp_bus.messages.perception import (
     DetectRequest,
     ReloadReply,
     ReloadRequest,
+    WeightsReply,
+    WeightsRequest,
 )
 from grasp_bus.messages.pick import (
     ErrorInfo,
@@ -131,6 +133,8 @@ __all__ = [
     "AngleReply",
     "ReloadRequest",
     "ReloadReply",
+    "WeightsRequest",
+    "WeightsReply",
     "GraspRequest",
     "Stage",
     "PickProgress",

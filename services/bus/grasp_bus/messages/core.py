@@ -33,7 +33,7 @@ ARM_JOINT_NAMES = ("shoulder", "elbow", "lift", "wrist")  # joint order everywhe
 ENCODINGS = ("rgb8", "mono8", "jpeg")
 
 
-MAX_DISTRACTORS = 5  # unknown objects a scene may hold (the sim's catalogue has this many)
+MAX_DISTRACTORS = 6  # unknown objects a scene may hold (the sim's catalogue has this many)
 
 
 MAX_IMAGE_SIDE = 4096

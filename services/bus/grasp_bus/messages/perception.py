@@ -11,9 +11,14 @@ class DetectRequest(Message, kw_only=True, forbid_unknown_fields=True):
 
     image: Image
     seq: int = 0
+    # Report detections down to this score instead of the detector's own threshold: the
+    # planner asks for weak candidates to look at them again from closer (issue 15).
+    min_score: float | None = None
 
     def validate(self) -> None:
         self.image.validate()
+        if self.min_score is not None and not 0.0 <= self.min_score <= 1.0:
+            raise _bad(f"min_score must lie in [0, 1], got {self.min_score}")
 
 
 class Detection(Message, kw_only=True, forbid_unknown_fields=True):
@@ -64,6 +69,28 @@ class ReloadRequest(Message, kw_only=True, forbid_unknown_fields=True):
             raise _bad("reload path is empty")
         if self.input not in ("rgb", "binary"):
             raise _bad(f"input {self.input!r} not one of rgb, binary")
+
+
+class WeightsRequest(Message, kw_only=True, forbid_unknown_fields=True):
+    """Ask the angle service for the checkpoint it serves for one input kind."""
+
+    input: str = "rgb"
+
+    def validate(self) -> None:
+        if self.input not in ("rgb", "binary"):
+            raise _bad(f"input {self.input!r} not one of rgb, binary")
+
+
+class WeightsReply(Message, kw_only=True, forbid_unknown_fields=True):
+    """The served checkpoint itself (a grasp_angle checkpoint file's bytes) and its id.
+
+    Acquisition fine-tunes from exactly these weights and compares against them, wherever
+    the service runs (grasp retrain-angle).
+    """
+
+    model: str
+    input: str
+    checkpoint: bytes
 
 
 class ReloadReply(Message, kw_only=True, forbid_unknown_fields=True):

@@ -258,8 +258,8 @@ class Bridge:
 
         return {"type": "acquired", **acquire(self.session, args, on_progress=progress)}
 
-    def retrain(self, data: str, epochs: int, accept_mae: float, out: str) -> Event:
-        """Retrain the angle network on acquired crops; hot-reload it if the MAE is good."""
+    def retrain(self, data: str, epochs: int, accept_mae: float | None, out: str) -> Event:
+        """Fine-tune the served angle network on acquired crops; hot-reload it if no worse."""
         from grasp_operator.acquire import retrain
 
         if not (Path(data) / "labels.json").is_file():
@@ -273,6 +273,9 @@ class Bridge:
             max_minutes=None,
             out=out,
             accept_mae=accept_mae,
+            mix=[],
+            lr=5e-4,
+            from_scratch=False,
             timeout=self.timeout,
         )
 
@@ -280,8 +283,13 @@ class Bridge:
             self.emit({"type": "job", "action": "retrain", "done": done, "total": total})
 
         res = retrain(self.session, args, on_progress=progress)
-        mae = res.get("metrics", {}).get("val", {}).get("mae_deg")
-        return {"type": "retrained", "accepted": True, "mae_deg": mae, "model": res["model"]}
+        return {
+            "type": "retrained",
+            "accepted": True,
+            "mae_deg": res["val_mae_deg"],
+            "served_mae_deg": res["served_val_mae_deg"],
+            "model": res["model"],
+        }
 
     def close(self) -> None:
         """Stop the loops and leave the bus."""

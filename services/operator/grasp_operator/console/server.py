@@ -136,7 +136,8 @@ class Console:
             return {"started": "acquire", "n": n, "out": out}
         if action == "retrain":
             epochs = int(body.get("epochs", 15))
-            mae = float(body.get("accept_mae", 1.5))
+            mae = body.get("accept_mae")
+            mae = None if mae is None else float(mae)
             data, out = f"{self.data_dir}/acquired", f"{self.data_dir}/angle-retrained"
             b.run_in_background("retrain", lambda: b.retrain(data, epochs, mae, out))
             return {"started": "retrain", "epochs": epochs}

@@ -160,7 +160,7 @@ const handlers = {
   acquired: (ev) => { $("train-result").textContent =
     `acquired ${ev.crops} crops (${ev.missed} scenes missed) into ${ev.out}`; },
   retrained: (ev) => { $("train-result").textContent =
-    `retrained: validation MAE ${ev.mae_deg} deg, accepted and hot-reloaded (${ev.model})`; },
+    `retrained: validation MAE ${ev.mae_deg} deg (served model ${ev.served_mae_deg} deg), accepted and hot-reloaded (${ev.model})`; },
 };
 
 function connect() {

@@ -1,0 +1,121 @@
+"""The detector's hard cases are what they say they are, and a pure function of the seed."""
+
+from __future__ import annotations
+
+import colorsys
+import json
+import os
+
+os.environ.setdefault("MUJOCO_GL", "egl")
+
+import numpy as np  # noqa: E402
+import pytest  # noqa: E402
+
+from grasp_sim.catalogue import OBJECT_SPECS  # noqa: E402
+from grasp_sim.dataset import make_detection, render_view, truncations  # noqa: E402
+from grasp_sim.hard import CUT_RANGES, HARD_CASES, draw_hard_view, occlusion  # noqa: E402
+from grasp_sim.render import FrameRenderer, object_masks  # noqa: E402
+from grasp_sim.world import World  # noqa: E402
+
+SEEDS = range(700, 706)
+
+
+@pytest.fixture(scope="module")
+def world():
+    return World()
+
+
+@pytest.fixture(scope="module")
+def renderer(world):
+    r = FrameRenderer(world)
+    yield r
+    r.close()
+
+
+def _subject(view, name):
+    return next(p for p in view.scene.placements if p.name == name)
+
+
+@pytest.mark.parametrize("case", HARD_CASES)
+def test_each_case_is_a_pure_function_of_its_seed(world, renderer, case):
+    a = draw_hard_view(world, renderer, 701, case)
+    world.reset(3)  # whatever the world held before must not matter
+    b = draw_hard_view(world, renderer, 701, case)
+    assert a.view.scene == b.view.scene and a.subject == b.subject
+    np.testing.assert_allclose(a.view.arm_q, b.view.arm_q)
+
+
+def test_unknown_case_is_refused(world, renderer):
+    with pytest.raises(ValueError, match="unknown hard case"):
+        draw_hard_view(world, renderer, 1, "fog")
+
+
+def test_low_contrast_paints_the_subject_close_to_the_table(world, renderer):
+    for s in SEEDS:
+        h = draw_hard_view(world, renderer, s, "low_contrast")
+        grey = float(np.mean(h.view.scene.table_rgba[:3]))
+        _, sat, v = colorsys.rgb_to_hsv(*_subject(h.view, h.subject).rgba[:3])
+        assert sat <= 0.35 + 1e-9
+        assert 0.06 - 1e-9 <= abs(v / grey - 1) <= 0.15 + 1e-9 or v in (0.0, 1.0)
+
+
+def test_deep_shadow_puts_the_subject_on_the_shadow_side_of_a_tall_object(world, renderer):
+    for s in SEEDS:
+        h = draw_hard_view(world, renderer, s, "deep_shadow")
+        key = h.view.scene.lights[0]
+        assert max(key.ambient) <= 0.04 and max(h.view.scene.lights[1].diffuse) <= 0.05
+        travel = np.array(key.dir[:2]) / np.linalg.norm(key.dir[:2])
+        o, p = _subject(h.view, h.occluder), _subject(h.view, h.subject)
+        d = np.array([p.x - o.x, p.y - o.y])
+        assert np.dot(d / np.linalg.norm(d), travel) > 0.99  # straight down-light of it
+
+
+def test_discs_centre_the_camera_on_the_cylinder_among_round_unknowns(world, renderer):
+    for s in SEEDS:
+        h = draw_hard_view(world, renderer, s, "discs")
+        assert h.subject == "cylinder" and "distractor5" in h.view.scene.distractors
+        world.apply(h.view.scene)
+        rgb, seg = render_view(world, renderer, h.view.arm_q)
+        ys, xs = np.nonzero(object_masks(world, seg)["cylinder"])
+        assert abs(xs.mean() - 112) < 6 and abs(ys.mean() - 112) < 6  # seen from straight above
+
+
+def test_occluded_subject_touches_its_occluder_and_is_partly_hidden(world, renderer):
+    hidden = []
+    for s in SEEDS:
+        h = draw_hard_view(world, renderer, s, "occluded")
+        o, p = _subject(h.view, h.occluder), _subject(h.view, h.subject)
+        gap = np.hypot(p.x - o.x, p.y - o.y) - (
+            OBJECT_SPECS[h.occluder].radius + OBJECT_SPECS[h.subject].radius
+        )
+        assert 0.002 - 1e-9 <= gap <= 0.008 + 1e-9
+        world.apply(h.view.scene)
+        render_view(world, renderer, h.view.arm_q)
+        q_before = world.data.qpos.copy()
+        hidden.append(occlusion(world, renderer, h.subject, h.occluder))
+        assert np.array_equal(world.data.qpos, q_before)  # the occluder is put back exactly
+    assert all(0.0 <= x <= 1.0 for x in hidden) and max(hidden) > 0.05, hidden
+
+
+@pytest.mark.parametrize("case", sorted(CUT_RANGES))
+def test_the_frame_cuts_the_subject_by_the_cases_share(world, renderer, case):
+    lo, hi = CUT_RANGES[case]
+    got = []
+    for s in SEEDS:
+        h = draw_hard_view(world, renderer, s, case)
+        world.apply(h.view.scene)
+        world.teleport_arm(h.view.arm_q)
+        got.append(truncations(world, renderer, [h.subject], renderer.height)[h.subject])
+    assert sum(lo <= t <= hi for t in got) >= len(got) - 1, got
+
+
+def test_a_hard_dataset_marks_each_images_case_and_subject(tmp_path):
+    summary = make_detection(12, 12, 5, tmp_path, hard_p=1.0, progress=False)
+    assert sum(summary["hard_cases"].values()) == 12
+    coco = json.loads((tmp_path / "test.json").read_text())
+    for im in coco["images"]:
+        assert im["hard_case"] in HARD_CASES and im["subject"]
+        subj = [a for a in coco["annotations"] if a["image_id"] == im["id"] and a.get("subject")]
+        assert len(subj) == int(im["subject_annotated"])
+        if subj and im["hard_case"] == "occluded":
+            assert 0.0 <= subj[0]["occlusion"] <= 1.0

@@ -1,0 +1,77 @@
+"""The paper's Acquisition over a real stack: acquire crops, fine-tune the served angle network.
+
+`grasp retrain-angle` fetches the served checkpoint over the bus, fine-tunes it, scores both
+on the acquired held-out crops, and hot-reloads only a model that is no worse; the reply (or
+the error) gives both figures. A ruined fine-tune is refused and the old model keeps serving.
+"""
+
+from __future__ import annotations
+
+import json
+
+import numpy as np
+import pytest
+from stacks import LocalStack
+
+from grasp_bus import keys
+from grasp_bus.client import call
+from grasp_bus.messages import AngleReply, AngleRequest, Image, WeightsReply, WeightsRequest
+
+
+@pytest.fixture(scope="module")
+def stack(tmp_path_factory):
+    s = LocalStack(tmp_path_factory.mktemp("acq"))
+    yield s
+    s.close()
+
+
+@pytest.fixture(scope="module")
+def acquired(stack, tmp_path_factory):
+    out = tmp_path_factory.mktemp("acquired")
+    p = stack.cli("acquire", "--n", "40", "--test", "20", "--seed", "61000", "--out", str(out))
+    stdout, stderr = p.communicate(timeout=300)
+    assert p.returncode == 0, stderr
+    res = json.loads(stdout)
+    assert res["crops"] == 40 and res["test"] == 20
+    return out
+
+
+def _served(stack) -> str:
+    crop = Image.from_array(np.full((50, 50, 3), 128, np.uint8))
+    return call(stack.session, keys.ANGLE_ESTIMATE, AngleRequest(image=crop), AngleReply, 10).model
+
+
+def test_the_served_checkpoint_comes_over_the_bus(stack):
+    rep = call(stack.session, keys.ANGLE_WEIGHTS, WeightsRequest(input="rgb"), WeightsReply, 10)
+    assert rep.model == _served(stack) and rep.input == "rgb"
+    assert len(rep.checkpoint) > 100_000  # the whole checkpoint, not a path
+
+
+def test_a_ruined_fine_tune_is_refused_and_the_old_model_keeps_serving(stack, acquired, tmp_path):
+    before = _served(stack)
+    p = stack.cli(
+        "retrain-angle", "--data", str(acquired), "--epochs", "2", "--lr", "5",
+        "--out", str(tmp_path / "run"),
+    )  # fmt: skip
+    _, stderr = p.communicate(timeout=300)
+    assert p.returncode == 1, stderr
+    assert "not reloaded" in stderr and f"against the served {before}" in stderr
+    assert "on the same 20 held-out crops" in stderr
+    assert _served(stack) == before
+
+
+def test_fine_tuning_on_acquired_crops_is_accepted_only_when_no_worse(stack, acquired, tmp_path):
+    before = _served(stack)
+    p = stack.cli(
+        "retrain-angle", "--data", str(acquired), "--epochs", "8", "--out", str(tmp_path / "run"),
+    )  # fmt: skip
+    stdout, stderr = p.communicate(timeout=300)
+    if p.returncode == 0:
+        res = json.loads(stdout)
+        assert res["mode"] == "fine-tuned" and res["held_out_crops"] == 20
+        assert res["val_mae_deg"] <= res["served_val_mae_deg"]
+        assert res["previous"] == before and _served(stack) == res["model"] != before
+        assert res["metrics"]["baseline_model"] == before
+    else:
+        assert p.returncode == 1 and "not reloaded" in stderr and "held-out crops" in stderr
+        assert _served(stack) == before
