@@ -156,7 +156,7 @@ def load_verifier(path: str | Path) -> Verifier:
         raise CheckpointError(
             f"{path} is not a grasp-detector verifier checkpoint ({VERIFIER_FORMAT})"
         )
-    net = VerifierNet(tuple(ck["meta"]["widths"]))
+    net = VerifierNet(tuple(ck["meta"]["widths"]), geometry=bool(ck["meta"].get("geometry")))
     try:
         net.load_state_dict(ck["state_dict"])
     except RuntimeError as err:

@@ -33,6 +33,7 @@ WIDTHS = (24, 48, 96)
 CONTEXT = 1.3  # crop side / longer box side
 LABELS = ("background", *CLASSES, "unknown")  # verifier classes; 0 and 4 reject a detection
 UNKNOWN = len(LABELS) - 1
+GEOMETRY = 4  # box_geometry's features
 DEFAULT_VERIFIER = WEIGHTS_DIR / "verifier.pt"
 
 
@@ -66,9 +67,12 @@ class VerifierNet(nn.Module):
     cores and checks the ten detections of a frame in about a millisecond.
     """
 
-    def __init__(self, widths: tuple[int, int, int] = (24, 48, 96), hidden: int = 128) -> None:
+    def __init__(
+        self, widths: tuple[int, int, int] = (24, 48, 96), hidden: int = 128, geometry: bool = False
+    ) -> None:
         super().__init__()
         w1, w2, w3 = widths
+        self.geometry = geometry  # also read where the box is in the frame and how big
 
         def cbr(cin: int, cout: int) -> list[nn.Module]:
             return [nn.Conv2d(cin, cout, 3, padding=1, bias=False), nn.BatchNorm2d(cout), nn.ReLU()]
@@ -82,8 +86,8 @@ class VerifierNet(nn.Module):
             nn.MaxPool2d(2),  # 4
         )
         self.head = nn.Sequential(
-            nn.Flatten(),
-            nn.Linear(w3 * (CROP // 8) ** 2, hidden),
+            nn.Flatten(),  # (a no-op on the flat input; kept so checkpoints keep their keys)
+            nn.Linear(w3 * (CROP // 8) ** 2 + (GEOMETRY if geometry else 0), hidden),
             nn.ReLU(),
             nn.Dropout(0.1),
             nn.Linear(hidden, len(LABELS)),
@@ -91,9 +95,33 @@ class VerifierNet(nn.Module):
         self.register_buffer("mean", torch.tensor([0.5, 0.5, 0.5]).view(1, 3, 1, 1))
         self.register_buffer("std", torch.tensor([0.25, 0.25, 0.25]).view(1, 3, 1, 1))
 
-    def forward(self, x: torch.Tensor) -> torch.Tensor:
-        """(N, 3, CROP, CROP) float in [0, 1] -> (N, 5) logits over LABELS."""
-        return self.head(self.features((x - self.mean) / self.std))
+    def forward(self, x: torch.Tensor, g: torch.Tensor | None = None) -> torch.Tensor:
+        """(N, 3, CROP, CROP) float in [0, 1] (and (N, GEOMETRY) box geometry) -> (N, 5) logits."""
+        f = self.features((x - self.mean) / self.std).flatten(1)
+        if self.geometry:
+            f = torch.cat([f, g], dim=1)
+        return self.head(f)
+
+
+def box_geometry(boxes: np.ndarray, size: int = 224) -> np.ndarray:
+    """(N, GEOMETRY) float32: box centre offset from the frame's centre and side lengths.
+
+    In units of half the frame (so -1..1 across it). A crop is scaled to a fixed size, which
+    hides how big the object looks and where it lies; from above a cylinder is a disc like an
+    unknown one, and near the border its side wall shows, like a lying capsule's. Where and
+    how big tells them apart (the camera looks straight down, so the sizes are comparable).
+    """
+    b = np.asarray(boxes, np.float32).reshape(-1, 4)
+    half = size / 2
+    return np.stack(
+        [
+            (b[:, 0] + b[:, 2]) / 2 / half - 1,
+            (b[:, 1] + b[:, 3]) / 2 / half - 1,
+            (b[:, 2] - b[:, 0]) / half,
+            (b[:, 3] - b[:, 1]) / half,
+        ],
+        axis=1,
+    ).astype(np.float32)
 
 
 def to_batch(crops: np.ndarray) -> torch.Tensor:
@@ -114,7 +142,8 @@ class Verifier:
         """(N, 5) class probabilities (LABELS order) of the boxes in one image."""
         if len(boxes) == 0:
             return np.zeros((0, len(LABELS)), np.float32)
-        return F.softmax(self.net(to_batch(crop_boxes(rgb, boxes))), dim=1).numpy()
+        g = torch.from_numpy(box_geometry(boxes, rgb.shape[1])) if self.net.geometry else None
+        return F.softmax(self.net(to_batch(crop_boxes(rgb, boxes)), g), dim=1).numpy()
 
 
 def rescore(

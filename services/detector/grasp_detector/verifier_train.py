@@ -45,6 +45,7 @@ from grasp_detector.verifier import (
     UNKNOWN,
     WIDTHS,
     VerifierNet,
+    box_geometry,
     crop_boxes,
     to_batch,
 )
@@ -65,8 +66,8 @@ def sample_image(
     unknown: np.ndarray,
     rng: np.random.Generator,
     n_background: int = 1,
-) -> tuple[np.ndarray, np.ndarray]:
-    """Training crops and labels of one image (boxes jittered like a detector's)."""
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Training crops, labels and box geometry of one image (boxes jittered like a detector's)."""
     size = rgb.shape[0]
     objects = np.concatenate([boxes, unknown]).reshape(-1, 4)
     out_boxes, out_labels = [], []
@@ -95,41 +96,61 @@ def sample_image(
             continue
         out_boxes.append(b)
         out_labels.append(0)
-    crops = crop_boxes(rgb, np.array(out_boxes, np.float32).reshape(-1, 4))
-    return crops, np.array(out_labels, np.int64)
+    b = np.array(out_boxes, np.float32).reshape(-1, 4)
+    return crop_boxes(rgb, b), np.array(out_labels, np.int64), box_geometry(b, size)
 
 
-def augment(crops: np.ndarray, rng: np.random.Generator) -> np.ndarray:
-    """Dihedral turn/flip per crop (a top-down view has no up) and colour jitter."""
+def augment(
+    crops: np.ndarray, geom: np.ndarray, rng: np.random.Generator
+) -> tuple[np.ndarray, np.ndarray]:
+    """Dihedral turn/flip per crop (a top-down view has no up) and colour jitter.
+
+    The box geometry turns with its crop, as if the whole frame had been turned: a quarter
+    turn counter-clockwise maps the centre offset (dx, dy) to (dy, -dx) and swaps the sides,
+    a mirror negates dx.
+    """
     out = np.empty_like(crops)
+    g = geom.copy()
     for i, c in enumerate(crops):
-        c = np.rot90(c, int(rng.integers(4)))
+        k = int(rng.integers(4))
+        c = np.rot90(c, k)
+        for _ in range(k):
+            g[i] = [g[i, 1], -g[i, 0], g[i, 3], g[i, 2]]
         if rng.random() < 0.5:
             c = c[:, ::-1]
+            g[i, 0] = -g[i, 0]
         c = c[..., rng.permutation(3)] if rng.random() < 0.5 else c
         f = c.astype(np.float32) * rng.uniform(0.75, 1.25) + rng.uniform(-20, 20)
         out[i] = np.clip(f, 0, 255).astype(np.uint8)
-    return out
+    return out, g
 
 
-def build_epoch(data: DetectionSet, rng: np.random.Generator) -> tuple[np.ndarray, np.ndarray]:
-    """Every image's training crops, freshly jittered, as one array."""
-    crops, labels = [], []
+def build_epoch(
+    data: DetectionSet, rng: np.random.Generator
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Every image's training crops, freshly jittered, with labels and geometry, as arrays."""
+    crops, labels, geom = [], [], []
     for i in range(len(data)):
         unknown = data.hard[i] if data.hard else np.zeros((0, 4), np.float32)
         trunc = data.truncation[i] if data.truncation else np.zeros(len(data.boxes[i]))
-        c, lab = sample_image(data.images[i], data.boxes[i], data.labels[i], trunc, unknown, rng)
+        c, lab, g = sample_image(data.images[i], data.boxes[i], data.labels[i], trunc, unknown, rng)
         crops.append(c)
         labels.append(lab)
-    return np.concatenate(crops), np.concatenate(labels)
+        geom.append(g)
+    return np.concatenate(crops), np.concatenate(labels), np.concatenate(geom)
 
 
 @torch.inference_mode()
-def accuracy(net: VerifierNet, crops: np.ndarray, labels: np.ndarray) -> dict[str, float]:
+def accuracy(
+    net: VerifierNet, crops: np.ndarray, labels: np.ndarray, geom: np.ndarray
+) -> dict[str, float]:
     """Crop accuracy and reject/accept errors on a fixed crop set."""
     net.eval()
     pred = np.concatenate(
-        [net(to_batch(crops[i : i + 512])).argmax(1).numpy() for i in range(0, len(crops), 512)]
+        [
+            net(to_batch(crops[i : i + 512]), torch.from_numpy(geom[i : i + 512])).argmax(1).numpy()
+            for i in range(0, len(crops), 512)
+        ]
     )
     reject_true = (labels == 0) | (labels == UNKNOWN)
     reject_pred = (pred == 0) | (pred == UNKNOWN)
@@ -174,17 +195,17 @@ def fit(
     while not schedule.done():
         epoch += 1
         if epoch % 2 == 1:  # fresh box jitter every other epoch (the crops take seconds)
-            crops, labels = build_epoch(data, rng)
+            crops, labels, geom = build_epoch(data, rng)
         order = rng.permutation(len(labels))
         batch = min(args.batch, len(order))  # a tiny dataset still trains (smoke tests)
         net.train()
         total, n = 0.0, 0
         for s in range(0, len(order) - batch + 1, batch):
             idx = order[s : s + batch]
-            x = to_batch(augment(crops[idx], rng))
+            c, g = augment(crops[idx], geom[idx], rng)
             y = torch.from_numpy(labels[idx])
             lr = schedule.step()
-            loss = F.cross_entropy(net(x), y)
+            loss = F.cross_entropy(net(to_batch(c), torch.from_numpy(g)), y)
             value = check_finite(
                 loss, f"verifier epoch {epoch}, step {schedule.steps} (lr {lr:.3g})"
             )
@@ -209,14 +230,15 @@ def train(args: argparse.Namespace) -> dict:
     rng = np.random.default_rng(args.seed)
     data = load_training_data(args)
     val = load_split(args.val, "test")
-    vc, vl = build_epoch(val, np.random.default_rng(12345))
-    net = VerifierNet(WIDTHS)
+    vc, vl, vg = build_epoch(val, np.random.default_rng(12345))
+    net = VerifierNet(WIDTHS, geometry=args.geometry)
     t0 = time.monotonic()
     epochs, steps, history = fit(net, data, args, rng)
     minutes = (time.monotonic() - t0) / 60
-    metrics = accuracy(net, vc, vl)
+    metrics = accuracy(net, vc, vl, vg)
     meta = {
         "widths": list(WIDTHS),
+        "geometry": net.geometry,
         "crop": CROP,
         "context": CONTEXT,
         "labels": list(LABELS),
@@ -253,6 +275,12 @@ def get_args_parser() -> argparse.ArgumentParser:
     p.add_argument("--threads", type=int, default=2)
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--out", type=Path, default=DEFAULT_VERIFIER)
+    p.add_argument(
+        "--geometry",
+        action="store_true",
+        help="also give the network the box's place and size in the frame (box_geometry); "
+        "off in the shipped recipe: it did not help on validation (issue 15)",
+    )
     p.add_argument("--no-progress", action="store_true")
     return p
 

@@ -28,10 +28,10 @@ def test_training_samples_skip_truncated_objects_and_label_unknowns():
     rng = np.random.default_rng(0)
     img = np.zeros((224, 224, 3), np.uint8)
     boxes = np.array([[50, 50, 80, 80], [0, 0, 10, 30]], np.float32)
-    crops, labels = sample_image(
+    crops, labels, geom = sample_image(
         img, boxes, np.array([1, 2]), np.array([0.0, 0.9]), np.array([[150, 150, 180, 180.0]]), rng
     )
-    assert len(crops) == len(labels)
+    assert len(crops) == len(labels) == len(geom) and geom.shape[1] == 4
     assert 1 in labels and 2 not in labels  # the 90 %-cut parallelepiped is left out
     assert (labels == LABELS.index("unknown")).sum() == 1
     assert (labels == 0).sum() >= 1  # background boxes
@@ -108,3 +108,47 @@ def test_training_stops_at_a_non_finite_loss_before_the_step():
     with pytest.raises(NonFiniteLoss, match="verifier epoch 1, step 1"):
         fit(net, data, args, np.random.default_rng(0))
     assert all(torch.equal(a, b) for a, b in zip(before, net.features.parameters(), strict=True))
+
+
+@pytest.mark.parametrize("k", range(4))
+@pytest.mark.parametrize("flip", [False, True])
+def test_the_geometry_turns_with_its_crop_as_if_the_frame_had_turned(k, flip):
+    """augment()'s geometry equals box_geometry of the box the turned frame would have."""
+    from grasp_detector.presets import dihedral
+    from grasp_detector.verifier import box_geometry
+    from grasp_detector.verifier_train import augment
+
+    img = np.zeros((224, 224, 3), np.uint8)
+    box = np.array([[30, 50, 80, 70]], np.float32)
+    _, turned = dihedral(img, box, k, flip)
+
+    class Fixed:  # the rotation and the mirror augment() draws, then its colour jitter
+        def __init__(self):
+            self.r = np.random.default_rng(0)
+
+        def integers(self, n):
+            return k
+
+        def random(self):
+            return 0.0 if flip else 1.0
+
+        def __getattr__(self, name):
+            return getattr(self.r, name)
+
+    crop = np.zeros((1, 32, 32, 3), np.uint8)
+    _, g = augment(crop, box_geometry(box), Fixed())
+    np.testing.assert_allclose(g, box_geometry(turned), atol=1e-5)
+
+
+def test_a_geometry_verifier_round_trips_and_reads_place_and_size(tmp_path):
+    from grasp_detector.verifier import Verifier
+
+    net = VerifierNet((8, 16, 16), geometry=True)
+    path = tmp_path / "g.pt"
+    save_verifier(net, path, {"widths": [8, 16, 16], "geometry": True})
+    v = load_verifier(path)
+    assert v.net.geometry
+    img = np.zeros((224, 224, 3), np.uint8)
+    a = Verifier(v.net, v.model_id, v.meta).probabilities(img, np.array([[10, 10, 40, 40.0]]))
+    b = v.probabilities(img, np.array([[150, 150, 180, 180.0]]))  # same black crop, elsewhere
+    assert a.shape == (1, 5) and not np.allclose(a, b)

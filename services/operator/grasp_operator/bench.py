@@ -48,7 +48,7 @@ def _episodes(session: zenoh.Session, args: argparse.Namespace) -> dict:
     cases = [(o, g) for o in OBJECTS for g in GRIPPERS]
     n = args.episodes_per_case
     results: dict[str, list[bool]] = {f"{o}/{g}": [] for o, g in cases}
-    cycles, computes, failures = [], [], []
+    cycles, computes, failures, looked = [], [], [], []
     traffic: dict[str, list[dict[str, int]]] = {o: [] for o in OBJECTS}
     bar = tqdm(total=n * len(cases), desc="picks", unit="pick", disable=args.no_progress)
     for c, (obj, grip) in enumerate(cases):
@@ -77,9 +77,15 @@ def _episodes(session: zenoh.Session, args: argparse.Namespace) -> dict:
             cycles.append(res.cycle_s)
             computes.append(res.compute_ms)
             traffic[obj].append(res.bus)
+            again = [st.detail for st in res.stages if "found on look" in st.detail]
+            if again:  # the first look missed it; a further one found it (grasp_planner.search)
+                looked.append({"case": f"{obj}/{grip}", "seed": seed, "detail": again[0]})
             if not ok:
                 why = res.error.message if res.error else f"object rose {z - rest_z:.3f} m"
-                failures.append({"case": f"{obj}/{grip}", "seed": seed, "reason": why})
+                code = res.error.code if res.error else "not_lifted"
+                failures.append(
+                    {"case": f"{obj}/{grip}", "seed": seed, "code": code, "reason": why}
+                )
                 log.warning("seed %d %s/%s failed: %s", seed, obj, grip, why)
             bar.update(1)
     bar.close()
@@ -94,6 +100,8 @@ def _episodes(session: zenoh.Session, args: argparse.Namespace) -> dict:
         "compute_ms_p95": round(float(np.percentile(computes, 95)), 1),
         "bus_per_pick": _traffic(traffic),
         "failures": failures,
+        "not_found_failures": sum(f["code"] == "not_found" for f in failures),
+        "looked_again": looked,
     }
 
 

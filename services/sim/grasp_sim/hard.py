@@ -10,7 +10,8 @@ Each case is a pure function of its scene seed (all randomness from
   put next to a tall object on the side its shadow falls.
 - ``discs``: a cylinder seen from straight above (a disc) among unknown discs and spheres.
 - ``occluded``: the subject touches a taller object that stands between it and a low camera,
-  so the camera sees over the occluder onto part of the subject only.
+  so the occluder's top leans over part of the subject (which the frame cuts by <= 25 %).
+  (The camera is 6-12 cm beyond the occluder; of 12 poses the one hiding most is kept.)
 - ``cut_25_50`` / ``cut_50_75``: the camera is moved so that the frame cuts the subject by
   that fraction (the dataset's truncation measure).
 """
@@ -225,7 +226,13 @@ def _discs(world: World, rng, seed: int, subject: str) -> HardView:
     return HardView("discs", subject, DetectionView(spec, q))
 
 
-def _occluded(world: World, rng, seed: int, subject: str) -> HardView:
+def _occluded(world: World, renderer: FrameRenderer, rng, seed: int, subject: str) -> HardView:
+    """The subject touching a taller occluder that stands between it and the camera.
+
+    The camera is 6-12 cm beyond the occluder, so the occluder's top leans over the subject
+    in the image. Of 12 such poses the one hiding most of the subject is kept among those
+    where the frame cuts the subject by at most 25 % (the least cut if none is).
+    """
     occluder = "parallelepiped" if subject == "cylinder" else "cylinder"
     rest = [c for c in _others(rng, subject, 0.5) if c != occluder]
     base = world.draw(seed, objects=[subject, occluder, *rest], distractors=0)
@@ -233,17 +240,20 @@ def _occluded(world: World, rng, seed: int, subject: str) -> HardView:
     xy = _scatter(rng, rest, pair, world)
     spec = _spec(base, rng, xy)
     world.apply(spec)
-    q = None
-    for _ in range(20):  # the camera on the far side of the occluder, low
-        cam = pair[occluder] - u * rng.uniform(0.04, 0.09)
-        q = _look_at(
-            world, float(cam[0]), float(cam[1]), rng.uniform(0.18, 0.24), rng.uniform(-3, 3)
-        )
-        if q is not None:
-            break
-    if q is None:
-        q = world.observation_pose()
-    return HardView("occluded", subject, DetectionView(spec, q), occluder)
+    best, best_key = world.observation_pose(), (math.inf, 0.0)
+    for _ in range(12):
+        cam = pair[occluder] - u * rng.uniform(0.06, 0.12)
+        z, yaw = rng.uniform(0.28, 0.40), rng.uniform(-3, 3)
+        q = _look_at(world, float(cam[0]), float(cam[1]), z, yaw)
+        if q is None:
+            continue
+        world.teleport_arm(q)
+        cut = truncations(world, renderer, [subject], renderer.height)[subject]
+        hidden = occlusion(world, renderer, subject, occluder) if cut <= 0.25 else 0.0
+        key = (max(cut - 0.25, 0.0), -hidden)  # in view first, then the most hidden
+        if key < best_key:
+            best, best_key = q, key
+    return HardView("occluded", subject, DetectionView(spec, best), occluder)
 
 
 def _cut(
@@ -285,12 +295,9 @@ def draw_hard_view(world: World, renderer: FrameRenderer, seed: int, case: str) 
     subject = str(rng.choice(OBJECT_CLASSES))
     if case in CUT_RANGES:
         return _cut(world, renderer, rng, seed, subject, case)
-    make = {
-        "low_contrast": _low_contrast,
-        "deep_shadow": _deep_shadow,
-        "discs": _discs,
-        "occluded": _occluded,
-    }[case]
+    if case == "occluded":
+        return _occluded(world, renderer, rng, seed, subject)
+    make = {"low_contrast": _low_contrast, "deep_shadow": _deep_shadow, "discs": _discs}[case]
     return make(world, rng, seed, subject)
 
 
