@@ -60,18 +60,20 @@ def test_a_ruined_fine_tune_is_refused_and_the_old_model_keeps_serving(stack, ac
     assert _served(stack) == before
 
 
-def test_fine_tuning_on_acquired_crops_is_accepted_only_when_no_worse(stack, acquired, tmp_path):
+def test_fine_tuning_on_acquired_crops_is_accepted_and_served(stack, acquired, tmp_path):
+    """20 train crops, 8 epochs from the served weights: no worse on the 20 held-out ones.
+
+    (Seeded and on one thread, the run is the same each time; the issue's bar, 300 crops,
+    is measured by the command in the README, not here.)
+    """
     before = _served(stack)
     p = stack.cli(
         "retrain-angle", "--data", str(acquired), "--epochs", "8", "--out", str(tmp_path / "run"),
     )  # fmt: skip
     stdout, stderr = p.communicate(timeout=300)
-    if p.returncode == 0:
-        res = json.loads(stdout)
-        assert res["mode"] == "fine-tuned" and res["held_out_crops"] == 20
-        assert res["val_mae_deg"] <= res["served_val_mae_deg"]
-        assert res["previous"] == before and _served(stack) == res["model"] != before
-        assert res["metrics"]["baseline_model"] == before
-    else:
-        assert p.returncode == 1 and "not reloaded" in stderr and "held-out crops" in stderr
-        assert _served(stack) == before
+    assert p.returncode == 0, stderr
+    res = json.loads(stdout)
+    assert res["mode"] == "fine-tuned" and res["held_out_crops"] == 20
+    assert res["val_mae_deg"] <= res["served_val_mae_deg"]
+    assert res["previous"] == before and _served(stack) == res["model"] != before
+    assert res["metrics"]["baseline_model"] == before

@@ -44,6 +44,7 @@ def recording(stack, tmp_path_factory):
     stack.reset(5300)
     res = stack.pick("parallelepiped", place_back=False)
     assert res.success, res.error
+    time.sleep(1.0)  # a service taps a query just after replying: let the grasp's tap land
     os.kill(rec.pid, signal.SIGINT)  # mid-write: frames keep arriving at 15 Hz
     assert rec.proc.wait(timeout=10) == 0, rec.log()
     rec.stop()
