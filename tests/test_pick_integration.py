@@ -72,6 +72,22 @@ def test_object_out_of_reach_is_refused_without_motion(stack):
     )
 
 
+def test_a_cylinder_missed_from_the_observation_pose_is_found_by_looking_again(stack):
+    """Scene 130028 (two fingers): the shipped detector does not see this cylinder from the
+    observation pose; the look over a workspace quarter does, and the pick succeeds.
+
+    (Found by `grasp bench pick --seed 130000`; with new detector weights the first look may
+    see it, and then this scene must be replaced by another such miss from the bench's
+    ``looked_again`` list.)
+    """
+    stack.reset(130028, gripper="two")
+    res = stack.pick("cylinder", place_back=False)
+    assert res.success, _explain(res)
+    detect = next(st for st in res.stages if st.name == "detect")
+    assert "found on look" in detect.detail and "workspace quarter" in detect.detail
+    assert stack.lifted("cylinder") > 0.05
+
+
 def test_missing_object_is_looked_for_across_the_workspace_then_a_clear_error(stack):
     stack.reset(3500, objects=["toroid"])
     res = stack.pick("cylinder")
