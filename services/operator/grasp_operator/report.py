@@ -30,6 +30,7 @@ PAPER = {  # Jiménez-Moreno et al., IJECE 2020 (../shared/seed)
 SIZES = {  # (quick, full)
     "det_n": (20, 300),
     "det_distractors": (10, 100),
+    "det_hard": (5, 100),  # scenes of each hard case (grasp_sim.hard)
     "angle_n": (100, 1000),
     "episodes": (2, 100),
     "bench_s": (3, 10),
@@ -58,6 +59,8 @@ def _measure(args: argparse.Namespace, out: Path) -> dict[str, tuple[dict, str]]
             str(SIZES["det_n"][k]),
             "--distractor-n",
             str(SIZES["det_distractors"][k]),
+            "--hard-n",
+            str(SIZES["det_hard"][k]),
             "--seed",
             "91000",
             "--out",
@@ -128,6 +131,22 @@ def _pct(v: float | None) -> str:
     return "n/a" if v is None else f"{100 * v:.1f}%"
 
 
+def _speed_row(m: dict[str, tuple[dict, str]]) -> tuple[str, str, str, str]:
+    """Detection speed: the detector bench's in-process figure (1 thread) when it ran.
+
+    The bench times detect() alone; the evaluation's per-image time is the fallback.
+    """
+    det, cmd = m["detector"]
+    ms = det.get("inference_ms_p50")
+    if "bus" in m:
+        bench, bench_cmd = m["bus"]
+        one = bench.get("in_process", {}).get("threads_1", {}).get("ms_p50")
+        if one:
+            ms, cmd = one, bench_cmd
+    text = f"{1000 / ms:.0f} fps ({ms} ms, 1 CPU thread)" if ms else "n/a"
+    return ("Detection speed", PAPER["speed"], text, cmd)
+
+
 def _table(m: dict[str, tuple[dict, str]]) -> list[str]:
     det, det_cmd = m["detector"]
     ang, ang_cmd = m["angle"]
@@ -154,14 +173,7 @@ def _table(m: dict[str, tuple[dict, str]]) -> list[str]:
             f"{rgb.get('outliers')} outliers of {rgb.get('n')}",
             ang_cmd,
         ),
-        (
-            "Detection speed",
-            PAPER["speed"],
-            f"{1000 / det['inference_ms_p50']:.0f} fps ({det['inference_ms_p50']} ms, 1 CPU thread)"
-            if det.get("inference_ms_p50")
-            else "n/a",
-            det_cmd,
-        ),
+        _speed_row(m),
         (
             "Pick success (all objects and grippers)",
             PAPER["picks"],
@@ -188,6 +200,30 @@ def _extra_rows(m: dict[str, tuple[dict, str]]) -> list[tuple[str, str, str, str
             det_cmd,
         )
     )
+    cuts = det.get("recall_by_truncation")
+    if cuts:
+        text = ", ".join(
+            f"{k.removeprefix('cut_').replace('_', '-')}% cut: {_pct(v['recall'])}"
+            f" of {v['objects']}"
+            for k, v in cuts.items()
+        )
+        rows.append(
+            ("Recall by how much the frame cuts an object (not in the paper)", "-", text, det_cmd)
+        )
+    hard = det.get("hard_cases")
+    if hard:
+        text = ", ".join(
+            f"{c.replace('_', ' ')} {_pct(v['subject_accuracy'])}" for c, v in hard.items()
+        )
+        n = min(v["images"] for v in hard.values())
+        rows.append(
+            (
+                "Hard cases: the subject found and labelled (not in the paper)",
+                "-",
+                f"{text} ({n} scenes each)",
+                det_cmd,
+            )
+        )
     if "bus" in m:
         bus, bus_cmd = m["bus"]
         q = bus.get("query", {})
