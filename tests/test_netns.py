@@ -341,7 +341,9 @@ def test_sim_behind_a_cut_link(netns_ok, tmp_path, record_property):
         assert approach > 1.5, f"the approach ({approach:.2f} s) is too short to cut mid-motion"
         s.reset(3201)
         cli = s.cli("pick", "toroid")
-        t = s.cut_during("approach", cli)
+        # 0.5 s in, so the approach's execute has reached the sim and the arm is moving: cut at
+        # the stage's start, the request could be lost with the link and nothing would move
+        t = s.cut_during("approach", cli, delay=0.5)
         before = states.before(t["cut"])
         out, err = _fail_and_report(cli, t, "sim", report)
         report["error"] = err.strip()[:200]
