@@ -168,13 +168,12 @@ def _train_command(args: argparse.Namespace, run: Path, weights: Path, served: P
     The validation crops are the acquired test crops only, and the served model is scored on
     the same crops (``--baseline``).
     """
-    scratch = getattr(args, "from_scratch", False)
     cmd = [sys.executable, "-m", "grasp_angle.train", "--input", args.input]
     cmd += ["--epochs", str(args.epochs), "--out", str(run), "--export", str(weights)]
     cmd += ["--baseline", str(served)]
-    if not scratch:
-        cmd += ["--init", str(served), "--lr", str(getattr(args, "lr", 5e-4)), "--keep", "last"]
-    for d in [*args.data, *(getattr(args, "mix", None) or [])]:
+    if not args.from_scratch:
+        cmd += ["--init", str(served), "--lr", str(args.lr), "--keep", "last"]
+    for d in [*args.data, *args.mix]:
         cmd += ["--data", str(d)]
     for d in args.data:  # the held-out crops are the acquired ones, whatever is mixed in
         cmd += ["--val", str(d)]
@@ -216,7 +215,7 @@ def retrain(
     figures = (
         f"{mae} deg against the served {served_id}'s {base} deg on the same {n} held-out crops"
     )
-    cap = getattr(args, "accept_mae", None)
+    cap = args.accept_mae
     if mae is None or base is None or mae > base or (cap is not None and mae > cap):
         why = f" and above --accept-mae {cap}" if cap is not None and mae and mae > cap else ""
         raise BusError(
@@ -238,7 +237,7 @@ def retrain(
         "instances": {i: r.model for i, r in reloaded.items()},
         "weights": str(weights),
         "train_seconds": round(time.monotonic() - t0, 1),
-        "mode": "from scratch" if getattr(args, "from_scratch", False) else "fine-tuned",
+        "mode": "from scratch" if args.from_scratch else "fine-tuned",
         "val_mae_deg": mae,
         "served_val_mae_deg": base,
         "held_out_crops": n,

@@ -75,20 +75,25 @@ def above_pose(
     return q_above
 
 
+def camera_over(
+    kin: Scara, desc: RobotDescription, xy, z: float, yaw: float, q_ref: np.ndarray
+) -> np.ndarray | None:
+    """Arm pose with the camera straight above ``xy``, TCP at ``z``, tool yaw ``yaw``."""
+    off = np.asarray(desc.camera_mount.offset_tool, dtype=float)
+    c, s = math.cos(yaw), math.sin(yaw)
+    tcp = np.asarray(xy, dtype=float) - np.array([c * off[0] - s * off[1], s * off[0] + c * off[1]])
+    try:
+        return kin.ik(float(tcp[0]), float(tcp[1]), z, yaw, yaw_symmetry=2 * math.pi, q_ref=q_ref)
+    except ValueError:
+        return None
+
+
 def look_pose(
     kin: Scara, desc: RobotDescription, xy: np.ndarray, q_above: np.ndarray
 ) -> np.ndarray | None:
     """Arm pose with the camera straight above xy at REFINE_Z, tool yaw as for the grasp."""
-    off = np.asarray(desc.camera_mount.offset_tool, dtype=float)
     _, _, _, yaw = kin.fk(q_above)
-    c, s = math.cos(yaw), math.sin(yaw)
-    tcp = np.asarray(xy) - np.array([c * off[0] - s * off[1], s * off[0] + c * off[1]])
-    try:
-        return kin.ik(
-            float(tcp[0]), float(tcp[1]), REFINE_Z, yaw, yaw_symmetry=2 * math.pi, q_ref=q_above
-        )
-    except ValueError:
-        return None
+    return camera_over(kin, desc, xy, REFINE_Z, yaw, q_above)
 
 
 def grasp_and_lift(desc: RobotDescription, q_above: np.ndarray) -> tuple[np.ndarray, np.ndarray]:

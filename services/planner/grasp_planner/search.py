@@ -5,7 +5,7 @@ object can be missed there (low contrast, shadow, a look-alike nearby) and found
 another. Before the detect stage fails, the planner looks
 
 1. from above each weak candidate of the target's class (score below the pick's threshold,
-   down to ``CANDIDATE_SCORE``), closest first, and
+   down to ``CANDIDATE_SCORE``), strongest first, and
 2. from ``SEARCH_Z`` over the centre of each quarter of the workspace: together these views
    cover the workspace (each sees about +-0.17 m around its centre), nearest first.
 
@@ -23,7 +23,7 @@ import numpy as np
 
 from grasp_bus.messages import CameraModel, Detection, RobotDescription
 from grasp_planner.camera import pixel_to_plane
-from grasp_planner.decisions import REFINE_Z
+from grasp_planner.decisions import REFINE_Z, camera_over
 from grasp_robotics.kinematics import Scara
 
 SEARCH_Z = 0.25  # TCP height of the workspace-quarter looks (camera ~0.30 m above the table)
@@ -45,24 +45,10 @@ class Look:
         return f"{self.reason} at ({self.xy[0]:.2f}, {self.xy[1]:.2f})"
 
 
-def camera_over(
-    kin: Scara, desc: RobotDescription, xy, z: float, yaw: float, q_ref: np.ndarray
-) -> np.ndarray | None:
-    """Arm pose with the camera straight above ``xy``, TCP at ``z``, tool yaw ``yaw``."""
-    off = np.asarray(desc.camera_mount.offset_tool, dtype=float)
-    c, s = math.cos(yaw), math.sin(yaw)
-    tcp = np.asarray(xy, dtype=float) - np.array([c * off[0] - s * off[1], s * off[0] + c * off[1]])
-    try:
-        return kin.ik(float(tcp[0]), float(tcp[1]), z, yaw, yaw_symmetry=2 * math.pi, q_ref=q_ref)
-    except ValueError:
-        return None
-
-
 def quarter_looks(kin: Scara, desc: RobotDescription, q_ref: np.ndarray) -> list[Look]:
     """One look over the centre of each quarter of the workspace, nearest to ``q_ref`` first."""
     xmin, xmax, ymin, ymax = desc.workspace
-    _, _, _, yaw = kin.fk(q_ref)
-    x0, y0, _, _ = kin.fk(q_ref)
+    x0, y0, _, yaw = kin.fk(q_ref)
     looks = []
     for fx in (0.25, 0.75):
         for fy in (0.25, 0.75):

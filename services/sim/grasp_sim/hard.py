@@ -26,7 +26,7 @@ import numpy as np
 
 from grasp_sim.catalogue import DISTRACTORS, OBJECT_SPECS, WORKSPACE, min_distance
 from grasp_sim.render import FrameRenderer, object_masks
-from grasp_sim.scene import LightSpec, PlacedObject, SceneSpec
+from grasp_sim.scene import LightSpec, PlacedObject, SceneSpec, random_colour
 from grasp_sim.views import DetectionView, truncations
 from grasp_sim.world import OBJECT_CLASSES, World
 
@@ -93,26 +93,19 @@ def _pair(
     raise RuntimeError(f"no room for {anchor} beside {other}")
 
 
-def _spec(
-    base: SceneSpec, rng: np.random.Generator, xy: dict[str, np.ndarray], colours=None
-) -> SceneSpec:
+def _spec(base: SceneSpec, rng: np.random.Generator, xy: dict[str, np.ndarray]) -> SceneSpec:
     """``base``'s look (table, lights, gripper) with these objects at these centres."""
     objects = [n for n in OBJECT_CLASSES if n in xy]
     extra = [n for n in DISTRACTORS if n in xy]
     old = {p.name: p for p in base.placements}
     placements = []
     for n in objects + extra:
-        rgba = (colours or {}).get(n) or (old[n].rgba if n in old else _colour(rng))
+        rgba = old[n].rgba if n in old else random_colour(rng)
         yaw = old[n].yaw if n in old else float(rng.uniform(-math.pi, math.pi))
         placements.append(PlacedObject(n, float(xy[n][0]), float(xy[n][1]), yaw, rgba))
     return replace(
         base, objects=tuple(objects), distractors=tuple(extra), placements=tuple(placements)
     )
-
-
-def _colour(rng: np.random.Generator) -> tuple[float, float, float, float]:
-    h, s, v = rng.uniform(0, 1), rng.uniform(0.55, 0.95), rng.uniform(0.45, 0.95)
-    return (*colorsys.hsv_to_rgb(h, s, v), 1.0)
 
 
 def _others(rng: np.random.Generator, subject: str, p: float = 0.7) -> list[str]:

@@ -124,7 +124,8 @@ def _place(rng: np.random.Generator, names: list[str], kin: Scara) -> list[np.nd
     raise RuntimeError(f"could not place {names} in workspace {WORKSPACE}")
 
 
-def _random_colour(rng: np.random.Generator) -> RGBA:
+def random_colour(rng: np.random.Generator) -> RGBA:
+    """A saturated random object colour (the scenes' and the hard cases' one draw)."""
     h = rng.uniform(0.0, 1.0)
     s = rng.uniform(0.55, 0.95)
     v = rng.uniform(0.45, 0.95)
@@ -213,7 +214,7 @@ def draw_scene(
     scene = present + extra
     xy = _place(rng, scene, kinematics)
     yaws = rng.uniform(-math.pi, math.pi, size=len(scene))
-    colours = [_random_colour(rng) for _ in scene]
+    colours = [random_colour(rng) for _ in scene]
     _override_poses(scene, xy, yaws, poses)
     material, table_rgba, lights = _draw_appearance(rng)
     placements = tuple(
