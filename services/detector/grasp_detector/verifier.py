@@ -151,13 +151,16 @@ def rescore(
 ) -> dict[str, np.ndarray]:
     """Relabel and rescore a detector's raw output with the verifier; class-agnostic NMS.
 
-    Each box takes the most probable of the three classes and that probability as its score
-    (background and unknown lower it). Where the verifier's class differs from the
-    detector's, the score is also multiplied by the detector's score for that box: a
-    relabelling needs both networks' support (on the validation sets this removed a third of
-    the remaining false positives and lost no object). Boxes overlapping a better one at
-    IoU >= ``nms_iou`` are dropped, since the detector may have boxed one object once per
-    class.
+    The verifier says whether a box holds one of the three classes: the score is its
+    probability of the most probable class (background and unknown lower it). Where that
+    class differs from the detector's, the score is also multiplied by the detector's score
+    for that box (both networks must support the box; on the validation sets this removed a
+    third of the remaining false positives and lost no object), and the box keeps the
+    detector's class: on the validation sets (1,800 scenes of seeds 24, 110000-110015 and 110113) every
+    one of the 31 such relabellings that scored >= 0.5 was wrong, 29 of them where the
+    detector had the class right, nearly all a small object beside a larger one that filled
+    the verifier's crop (the occluded case). Boxes overlapping a better one at IoU >=
+    ``nms_iou`` are dropped, since the detector may have boxed one object once per class.
     """
     boxes = np.asarray(out["boxes"], np.float32).reshape(-1, 4)
     if len(boxes) == 0:
@@ -167,9 +170,9 @@ def rescore(
             "scores": np.zeros(0, np.float32),
         }
     p = verifier.probabilities(rgb, boxes)[:, 1 : 1 + len(CLASSES)]
-    labels = p.argmax(axis=1) + 1
+    labels = np.asarray(out["labels"], np.int64)
     scores = p.max(axis=1).astype(np.float32)
-    disagree = labels != np.asarray(out["labels"])
+    disagree = p.argmax(axis=1) + 1 != labels
     scores[disagree] *= np.asarray(out["scores"], np.float32)[disagree]
     keep = nms(torch.from_numpy(boxes), torch.from_numpy(scores), nms_iou).numpy()
     return {"boxes": boxes[keep], "labels": labels[keep].astype(np.int64), "scores": scores[keep]}

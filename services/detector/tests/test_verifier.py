@@ -56,7 +56,7 @@ def test_checkpoint_round_trip_and_bad_files(tmp_path):
         load_verifier(tmp_path / "other.pt")
 
 
-def test_rescore_relabels_and_merges_duplicates(tmp_path):
+def test_rescore_keeps_the_detectors_class_and_merges_duplicates(tmp_path):
     net = VerifierNet((8, 16, 16))
     with torch.no_grad():  # a net that always says "toroid": logits from the bias only
         net.head[-1].weight.zero_()
@@ -70,9 +70,11 @@ def test_rescore_relabels_and_merges_duplicates(tmp_path):
         "scores": np.array([0.9, 0.3, 0.8], np.float32),
     }
     out = rescore(np.zeros((224, 224, 3), np.uint8), raw, v)
-    assert list(out["labels"]) == [3, 3]  # the duplicate box on the first object is merged
-    # where both agree the verifier's probability is the score; a relabelling also needs the
-    # detector's support (its score multiplies in)
+    # the duplicate box on the first object is merged; the verifier never changes a class:
+    # the second object stays the detector's cylinder although the verifier says toroid
+    assert list(out["labels"]) == [3, 1]
+    # where both agree the verifier's probability is the score; where they differ the
+    # detector's score multiplies in (both networks must support the box)
     assert np.allclose(out["scores"], [p_toroid, p_toroid * 0.8], atol=1e-4)
     empty = rescore(np.zeros((224, 224, 3), np.uint8), {"boxes": np.zeros((0, 4))}, v)
     assert len(empty["labels"]) == 0
