@@ -34,7 +34,7 @@ class FasterRCNNDetector:
     """A trained Faster R-CNN checkpoint behind the Detector contract (BN folded, eval mode).
 
     With a ``verifier`` checkpoint (the default when the shipped one exists) every raw
-    detection is relabelled and rescored by the crop verifier (grasp_detector.verifier);
+    detection is rescored by the crop verifier (grasp_detector.verifier);
     the model id then names both networks.
     """
 

@@ -149,18 +149,19 @@ class Verifier:
 def rescore(
     rgb: np.ndarray, out: dict[str, np.ndarray], verifier: Verifier, nms_iou: float = 0.5
 ) -> dict[str, np.ndarray]:
-    """Relabel and rescore a detector's raw output with the verifier; class-agnostic NMS.
+    """Rescore a detector's raw output with the verifier; class-agnostic NMS.
 
     The verifier says whether a box holds one of the three classes: the score is its
     probability of the most probable class (background and unknown lower it). Where that
     class differs from the detector's, the score is also multiplied by the detector's score
     for that box (both networks must support the box; on the validation sets this removed a
     third of the remaining false positives and lost no object), and the box keeps the
-    detector's class: on the validation sets (1,800 scenes of seeds 24, 110000-110015 and 110113) every
-    one of the 31 such relabellings that scored >= 0.5 was wrong, 29 of them where the
-    detector had the class right, nearly all a small object beside a larger one that filled
-    the verifier's crop (the occluded case). Boxes overlapping a better one at IoU >=
-    ``nms_iou`` are dropped, since the detector may have boxed one object once per class.
+    detector's class: on the validation sets (1,800 scenes of seeds 24, 110000-110015 and
+    110113) every one of the 31 such relabellings that scored >= 0.5 was wrong, 29 of them
+    where the detector had the class right, nearly all a small object beside a larger one
+    that filled the verifier's crop (the occluded case). Boxes overlapping a better one at
+    IoU >= ``nms_iou`` are dropped, since the detector may have boxed one object once per
+    class.
     """
     boxes = np.asarray(out["boxes"], np.float32).reshape(-1, 4)
     if len(boxes) == 0:
@@ -175,4 +176,4 @@ def rescore(
     disagree = p.argmax(axis=1) + 1 != labels
     scores[disagree] *= np.asarray(out["scores"], np.float32)[disagree]
     keep = nms(torch.from_numpy(boxes), torch.from_numpy(scores), nms_iou).numpy()
-    return {"boxes": boxes[keep], "labels": labels[keep].astype(np.int64), "scores": scores[keep]}
+    return {"boxes": boxes[keep], "labels": labels[keep], "scores": scores[keep]}
