@@ -77,8 +77,9 @@ class LocalStack:
             assert time.monotonic() < deadline, f"the {n} detector replicas did not all come up"
             time.sleep(0.2)
 
-    def start_detector(self, model: str | None = None) -> Proc:
-        return self._start("grasp_detector.main", "detector", ["--model", model or self.model])
+    def start_detector(self, model: str | None = None, extra: list[str] | None = None) -> Proc:
+        args = ["--model", model or self.model, *(extra or [])]
+        return self._start("grasp_detector.main", "detector", args)
 
     @property
     def detector(self) -> Proc:

@@ -73,19 +73,29 @@ def test_object_out_of_reach_is_refused_without_motion(stack):
 
 
 def test_a_cylinder_missed_from_the_observation_pose_is_found_by_looking_again(stack):
-    """Scene 130028 (two fingers): the shipped detector does not see this cylinder from the
-    observation pose; the look over a workspace quarter does, and the pick succeeds.
+    """Scene 130028 (two fingers): the shipped detector with one view (``--tta none``) does
+    not see this cylinder from the observation pose; the look over a workspace quarter does,
+    and the pick succeeds.
 
-    (Found by `grasp bench pick --seed 130000`; with new detector weights the first look may
-    see it, and then this scene must be replaced by another such miss from the bench's
-    ``looked_again`` list.)
+    (Found by `grasp bench pick --seed 130000` with one view. The served default, three
+    views, sees it at once, as it saw every object of the 1,200 picks of seed 210000; the
+    planner's search is the same whichever detector answers, so the test serves the one that
+    misses. With new detector weights the first look may see it, and then this scene must be
+    replaced by another such miss from the bench's ``looked_again`` list.)
     """
-    stack.reset(130028, gripper="two")
-    res = stack.pick("cylinder", place_back=False)
-    assert res.success, _explain(res)
-    detect = next(st for st in res.stages if st.name == "detect")
-    assert "found on look" in detect.detail and "workspace quarter" in detect.detail
-    assert stack.lifted("cylinder") > 0.05
+    stack.detector.stop()
+    stack.detector = stack.start_detector(DETECTOR, ["--tta", "none"])
+    try:
+        stack.reset(130028, gripper="two")
+        res = stack.pick("cylinder", place_back=False)
+        assert res.success, _explain(res)
+        assert not res.models["detector"].endswith("+flips"), res.models  # one view
+        detect = next(st for st in res.stages if st.name == "detect")
+        assert "found on look" in detect.detail and "workspace quarter" in detect.detail
+        assert stack.lifted("cylinder") > 0.05
+    finally:
+        stack.detector.stop()
+        stack.detector = stack.start_detector(DETECTOR)
 
 
 def test_missing_object_is_looked_for_across_the_workspace_then_a_clear_error(stack):

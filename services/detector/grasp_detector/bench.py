@@ -51,11 +51,12 @@ def in_process(
     images: list[np.ndarray],
     n: int,
     verifier: str | None = "default",
+    tta: str = "flips",
 ) -> dict:
     """Median/p99 of detector.detect() in this process, at 1 and 2 torch threads."""
     from grasp_detector.detect import make_detector
 
-    det = make_detector(model, weights, verifier=verifier)
+    det = make_detector(model, weights, verifier=verifier, tta=tta)
     out: dict = {"model": det.model_id, "iterations": n}
     threads = (1, 2) if model == "faster-rcnn" else (1,)
     for t in threads:
@@ -214,13 +215,13 @@ def main(argv: list[str] | None = None) -> int:
             own_sim = len(frames) > 1
             images = [image_to_array(f.image).copy() for f in frames]
             out["in_process"] = in_process(
-                args.model, args.weights, images, args.iterations, args.verifier
+                args.model, args.weights, images, args.iterations, args.verifier, args.tta
             )
             if not alive_instances(s, "detector"):
                 extra = ["--model", args.model, "--threads", str(args.detector_threads), "--stream"]
                 if args.weights:
                     extra += ["--weights", args.weights]
-                extra += ["--verifier", args.verifier]
+                extra += ["--verifier", args.verifier, "--tta", args.tta]
                 proc = start_service(
                     "grasp_detector.main", endpoint, "detector", extra, tmp, secure=args.secure
                 )

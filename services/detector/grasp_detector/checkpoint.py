@@ -156,7 +156,10 @@ def load_verifier(path: str | Path) -> Verifier:
         raise CheckpointError(
             f"{path} is not a grasp-detector verifier checkpoint ({VERIFIER_FORMAT})"
         )
-    net = VerifierNet(tuple(ck["meta"]["widths"]), geometry=bool(ck["meta"].get("geometry")))
+    meta = ck["meta"]
+    net = VerifierNet(
+        tuple(meta["widths"]), geometry=bool(meta.get("geometry")), crop=int(meta.get("crop", 32))
+    )
     try:
         net.load_state_dict(ck["state_dict"])
     except RuntimeError as err:

@@ -18,6 +18,8 @@ from grasp_bus.messages import Detection
 
 MODELS = ("faster-rcnn", "classic")
 DEFAULT_SCORE_THRESHOLD = 0.5
+TTA = ("flips", "none")  # test-time views of the Faster R-CNN (and its verifier)
+DEFAULT_TTA = "flips"
 
 
 class Detector(Protocol):
@@ -36,6 +38,14 @@ class FasterRCNNDetector:
     With a ``verifier`` checkpoint (the default when the shipped one exists) every raw
     detection is rescored by the crop verifier (grasp_detector.verifier);
     the model id then names both networks.
+
+    With ``tta="flips"`` (the default) the Faster R-CNN also reads the frame mirrored left to
+    right and top to bottom, in one batch, and the verifier averages each crop over four
+    dihedral views (grasp_detector.verifier.VIEWS). Chosen on the validation sets (1,600
+    images of seeds 110000-110015 and 110113): misses fell from 18 to 11 (low contrast 0.93
+    -> 0.98, objects cut 50-75 % 0.93 -> 0.95) and false positives on unknown objects from
+    0.020 to 0.010 per image; detect() takes 3-4x as long (37 against 11 ms p50, 2 threads).
+    The model id then ends in ``+flips``; ``tta="none"`` is the single view.
     """
 
     def __init__(
@@ -43,6 +53,7 @@ class FasterRCNNDetector:
         weights: str | Path,
         score_threshold: float = DEFAULT_SCORE_THRESHOLD,
         verifier: str | Path | None = None,
+        tta: str = DEFAULT_TTA,
     ) -> None:
         import torch
 
@@ -60,11 +71,18 @@ class FasterRCNNDetector:
 
             self.verifier = load_verifier(verifier)
             self._rescore = rescore
+        from grasp_detector.verifier import VIEWS
+
+        if tta not in TTA:
+            raise ValueError(f"unknown test-time augmentation {tta!r} (known: {', '.join(TTA)})")
+        self.flips = tta == "flips"
+        if self.verifier is not None:
+            self.verifier.views = VIEWS if self.flips else 1
         self.model_id = (
             loaded.model_id
             if self.verifier is None
             else f"{loaded.model_id}+{self.verifier.model_id}"
-        )
+        ) + ("+flips" if self.flips else "")
         self.config = loaded.config
         self.meta = loaded.meta
         self.path = loaded.path
@@ -75,11 +93,15 @@ class FasterRCNNDetector:
         """All of the model's detections (score >= its box_score_thresh) as numpy arrays."""
         from grasp_detector.presets import eval_preset
 
-        x = eval_preset(rgb, self.config.min_size)
+        views = flipped_views(rgb) if self.flips else [rgb]
+        xs = [eval_preset(v, self.config.min_size) for v in views]
         with self._lock, self._torch.inference_mode():
-            out = {k: v.numpy() for k, v in self.model([x])[0].items()}
+            outs = [{k: v.numpy() for k, v in o.items()} for o in self.model(xs)]
+            out = merge_flipped(outs, rgb.shape[1], rgb.shape[0]) if self.flips else outs[0]
             if self.verifier is not None:
                 out = self._rescore(rgb, out, self.verifier)
+            elif self.flips:
+                out = class_nms(out)
         return out
 
     def detect(self, rgb: np.ndarray, score_threshold: float | None = None) -> list[Detection]:
@@ -97,16 +119,54 @@ class FasterRCNNDetector:
         ]
 
 
+def flipped_views(rgb: np.ndarray) -> list[np.ndarray]:
+    """The frame, mirrored left-right and mirrored top-bottom (contiguous copies)."""
+    return [rgb, np.ascontiguousarray(rgb[:, ::-1]), np.ascontiguousarray(rgb[::-1])]
+
+
+def merge_flipped(outs: list[dict[str, np.ndarray]], width: int, height: int) -> dict:
+    """The raw detections of flipped_views' three views, mapped back to the frame, as one."""
+    boxes = []
+    for k, o in enumerate(outs):
+        b = np.asarray(o["boxes"], np.float32).reshape(-1, 4).copy()
+        if k == 1:
+            b[:, [0, 2]] = width - b[:, [2, 0]]
+        elif k == 2:
+            b[:, [1, 3]] = height - b[:, [3, 1]]
+        boxes.append(b)
+    return {
+        "boxes": np.concatenate(boxes),
+        "labels": np.concatenate([np.asarray(o["labels"], np.int64) for o in outs]),
+        "scores": np.concatenate([np.asarray(o["scores"], np.float32) for o in outs]),
+    }
+
+
+def class_nms(out: dict[str, np.ndarray], iou: float = 0.5) -> dict[str, np.ndarray]:
+    """Per-class NMS (the Faster R-CNN's own rule), best first: merged views without a verifier."""
+    import torch
+    from torchvision.ops import batched_nms
+
+    keep = batched_nms(
+        torch.from_numpy(out["boxes"]),
+        torch.from_numpy(out["scores"]),
+        torch.from_numpy(out["labels"]),
+        iou,
+    ).numpy()
+    return {k: v[keep] for k, v in out.items()}
+
+
 def make_detector(
     model: str,
     weights: str | Path | None = None,
     score_threshold: float = DEFAULT_SCORE_THRESHOLD,
     verifier: str | Path | None = "default",
+    tta: str = DEFAULT_TTA,
 ) -> Detector:
     """Build the detector ``model`` names ('faster-rcnn' or 'classic').
 
     ``verifier``: a verifier checkpoint, "default" (the shipped one, with the shipped
     detector weights; none with other weights) or None / "none" (the Faster R-CNN alone).
+    ``tta``: "flips" (three views, FasterRCNNDetector) or "none"; the classic pipeline has one.
     """
     if model == "faster-rcnn":
         from grasp_detector.model import DEFAULT_WEIGHTS
@@ -117,7 +177,7 @@ def make_detector(
         elif verifier == "default":
             shipped = weights is None or Path(weights).resolve() == DEFAULT_WEIGHTS.resolve()
             verifier = DEFAULT_VERIFIER if shipped else None
-        return FasterRCNNDetector(weights or DEFAULT_WEIGHTS, score_threshold, verifier)
+        return FasterRCNNDetector(weights or DEFAULT_WEIGHTS, score_threshold, verifier, tta)
     if model == "classic":
         from grasp_detector.classic import ClassicDetector
 
@@ -126,10 +186,18 @@ def make_detector(
 
 
 def add_verifier_arg(p: argparse.ArgumentParser) -> None:
-    """``--verifier PATH|default|none``, the same on the service, evaluate and bench."""
+    """``--verifier PATH|default|none`` and ``--tta flips|none``: service, evaluate, bench."""
     p.add_argument(
         "--verifier",
         default="default",
         help="crop verifier checkpoint; 'default' = the shipped one (with the shipped "
         "detector weights), 'none' = the Faster R-CNN alone",
+    )
+    p.add_argument(
+        "--tta",
+        choices=TTA,
+        default=DEFAULT_TTA,
+        help="test-time views: 'flips' = the frame and its two mirror images in one batch, "
+        "each crop verified in four turns (3-4x the time, fewer misses and false "
+        "positives); 'none' = one view",
     )

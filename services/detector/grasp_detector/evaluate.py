@@ -163,7 +163,9 @@ def main(argv: list[str] | None = None) -> int:
         torch.set_num_threads(args.threads)
     from grasp_detector.engine import load_split
 
-    detector = make_detector(args.model, args.weights, args.score_threshold, args.verifier)
+    detector = make_detector(
+        args.model, args.weights, args.score_threshold, args.verifier, args.tta
+    )
     with tempfile.TemporaryDirectory(prefix="grasp-det-eval-") as tmp:
         if args.data is not None:
             data = load_split(args.data, "test")

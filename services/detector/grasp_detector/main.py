@@ -83,7 +83,9 @@ def main(argv: list[str] | None = None) -> int:
 
         errors = (CheckpointError, ValueError)
     try:
-        detector = make_detector(args.model, args.weights, args.score_threshold, args.verifier)
+        detector = make_detector(
+            args.model, args.weights, args.score_threshold, args.verifier, args.tta
+        )
     except errors as err:
         log.error("cannot start: %s", err)
         return 1

@@ -34,18 +34,21 @@ CONTEXT = 1.3  # crop side / longer box side
 LABELS = ("background", *CLASSES, "unknown")  # verifier classes; 0 and 4 reject a detection
 UNKNOWN = len(LABELS) - 1
 GEOMETRY = 4  # box_geometry's features
+VIEWS = 4  # dihedral views a crop is averaged over at test time (detect's tta="flips")
 DEFAULT_VERIFIER = WEIGHTS_DIR / "verifier.pt"
 
 
-def crop_boxes(rgb: np.ndarray, boxes: np.ndarray, size: int = CROP) -> np.ndarray:
-    """(N, size, size, 3) uint8 square crops centred on each box, CONTEXT x its longer side.
+def crop_boxes(
+    rgb: np.ndarray, boxes: np.ndarray, size: int = CROP, context: float = CONTEXT
+) -> np.ndarray:
+    """(N, size, size, 3) uint8 square crops centred on each box, ``context`` x its longer side.
 
     Pixels beyond the image are black, so a crop also shows where the frame cuts the object.
     """
     boxes = np.asarray(boxes, np.float64).reshape(-1, 4)
     out = np.zeros((len(boxes), size, size, 3), np.uint8)
     for i, (x1, y1, x2, y2) in enumerate(boxes):
-        side = max(x2 - x1, y2 - y1, 4.0) * CONTEXT
+        side = max(x2 - x1, y2 - y1, 4.0) * context
         s = size / side
         cx, cy = (x1 + x2) / 2, (y1 + y2) / 2
         m = np.array([[s, 0, size / 2 - s * cx], [0, s, size / 2 - s * cy]], np.float64)
@@ -61,18 +64,26 @@ def crop_boxes(rgb: np.ndarray, boxes: np.ndarray, size: int = CROP) -> np.ndarr
 
 
 class VerifierNet(nn.Module):
-    """Three conv stages (24, 48, 96 channels) on a 32x32 crop, FC 128, five logits.
+    """Three conv stages (24, 48, 96 channels) on a square crop, FC 128, five logits.
 
-    About 0.25 M parameters and 6 M multiply-adds a crop: it trains in minutes on two CPU
-    cores and checks the ten detections of a frame in about a millisecond.
+    On the 32x32 crop about 0.25 M parameters and 6 M multiply-adds: it trains in minutes on
+    two CPU cores and checks the ten detections of a frame in about a millisecond. ``crop``
+    (a multiple of 8) is the crop's side in pixels; a checkpoint records it.
     """
 
     def __init__(
-        self, widths: tuple[int, int, int] = (24, 48, 96), hidden: int = 128, geometry: bool = False
+        self,
+        widths: tuple[int, int, int] = (24, 48, 96),
+        hidden: int = 128,
+        geometry: bool = False,
+        crop: int = CROP,
     ) -> None:
         super().__init__()
+        if crop % 8:
+            raise ValueError(f"crop side {crop} is not a multiple of 8")
         w1, w2, w3 = widths
         self.geometry = geometry  # also read where the box is in the frame and how big
+        self.crop = crop
 
         def cbr(cin: int, cout: int) -> list[nn.Module]:
             return [nn.Conv2d(cin, cout, 3, padding=1, bias=False), nn.BatchNorm2d(cout), nn.ReLU()]
@@ -87,7 +98,7 @@ class VerifierNet(nn.Module):
         )
         self.head = nn.Sequential(
             nn.Flatten(),  # (a no-op on the flat input; kept so checkpoints keep their keys)
-            nn.Linear(w3 * (CROP // 8) ** 2 + (GEOMETRY if geometry else 0), hidden),
+            nn.Linear(w3 * (crop // 8) ** 2 + (GEOMETRY if geometry else 0), hidden),
             nn.ReLU(),
             nn.Dropout(0.1),
             nn.Linear(hidden, len(LABELS)),
@@ -96,7 +107,7 @@ class VerifierNet(nn.Module):
         self.register_buffer("std", torch.tensor([0.25, 0.25, 0.25]).view(1, 3, 1, 1))
 
     def forward(self, x: torch.Tensor, g: torch.Tensor | None = None) -> torch.Tensor:
-        """(N, 3, CROP, CROP) float in [0, 1] (and (N, GEOMETRY) box geometry) -> (N, 5) logits."""
+        """(N, 3, crop, crop) float in [0, 1] (and (N, GEOMETRY) box geometry) -> (N, 5) logits."""
         f = self.features((x - self.mean) / self.std).flatten(1)
         if self.geometry:
             f = torch.cat([f, g], dim=1)
@@ -129,6 +140,30 @@ def to_batch(crops: np.ndarray) -> torch.Tensor:
     return torch.from_numpy(np.ascontiguousarray(crops)).permute(0, 3, 1, 2).float().div_(255.0)
 
 
+def dihedral_views(x: torch.Tensor, g: torch.Tensor, n: int) -> tuple[torch.Tensor, torch.Tensor]:
+    """The first ``n`` (1, 2, 4, 8) dihedral views of crops ``x`` (N, 3, H, W), stacked.
+
+    Views: quarter turns k = 0, 1, 2, 3 counter-clockwise, each as it is and mirrored left to
+    right (order: k=0, k=0 mirrored, k=1, k=1 mirrored, ...). The box geometry ``g`` turns
+    with its crop, as in training's augment (a quarter turn maps (dx, dy, w, h) to
+    (dy, -dx, h, w), a mirror negates dx). The verifier trains on all eight (augment), so
+    each is a fair second look.
+    """
+    if n not in (1, 2, 4, 8):
+        raise ValueError(f"views must be 1, 2, 4 or 8, not {n}")
+    xs, gs = [], []
+    for k in range(4):
+        xk = torch.rot90(x, k, (2, 3))
+        gk = g.clone()
+        for _ in range(k):
+            gk = torch.stack([gk[:, 1], -gk[:, 0], gk[:, 3], gk[:, 2]], dim=1)
+        gm = gk.clone()
+        gm[:, 0] = -gm[:, 0]
+        xs += [xk, xk.flip(3)]
+        gs += [gk, gm]
+    return torch.cat(xs[:n]), torch.cat(gs[:n])
+
+
 @dataclass
 class Verifier:
     """A trained VerifierNet with its checkpoint's id and metadata."""
@@ -136,14 +171,23 @@ class Verifier:
     net: VerifierNet
     model_id: str
     meta: dict[str, Any]
+    views: int = 1  # 1, 2, 4 or 8 dihedral views per crop, averaged (dihedral_views)
 
     @torch.inference_mode()
     def probabilities(self, rgb: np.ndarray, boxes: np.ndarray) -> np.ndarray:
         """(N, 5) class probabilities (LABELS order) of the boxes in one image."""
         if len(boxes) == 0:
             return np.zeros((0, len(LABELS)), np.float32)
-        g = torch.from_numpy(box_geometry(boxes, rgb.shape[1])) if self.net.geometry else None
-        return F.softmax(self.net(to_batch(crop_boxes(rgb, boxes)), g), dim=1).numpy()
+        g = torch.from_numpy(box_geometry(boxes, rgb.shape[1]))
+        x = to_batch(crop_boxes(rgb, boxes, self.net.crop, self.context))
+        xs, gs = dihedral_views(x, g, self.views)
+        logits = self.net(xs, gs if self.net.geometry else None)
+        return F.softmax(logits, dim=1).view(self.views, len(x), -1).mean(0).numpy()
+
+    @property
+    def context(self) -> float:
+        """Crop side / longer box side this checkpoint was trained with."""
+        return float(self.meta.get("context", CONTEXT))
 
 
 def rescore(

@@ -66,6 +66,8 @@ def sample_image(
     unknown: np.ndarray,
     rng: np.random.Generator,
     n_background: int = 1,
+    crop: int = CROP,
+    context: float = CONTEXT,
 ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """Training crops, labels and box geometry of one image (boxes jittered like a detector's)."""
     size = rgb.shape[0]
@@ -97,7 +99,8 @@ def sample_image(
         out_boxes.append(b)
         out_labels.append(0)
     b = np.array(out_boxes, np.float32).reshape(-1, 4)
-    return crop_boxes(rgb, b), np.array(out_labels, np.int64), box_geometry(b, size)
+    crops = crop_boxes(rgb, b, crop, context)
+    return crops, np.array(out_labels, np.int64), box_geometry(b, size)
 
 
 def augment(
@@ -126,14 +129,16 @@ def augment(
 
 
 def build_epoch(
-    data: DetectionSet, rng: np.random.Generator
+    data: DetectionSet, rng: np.random.Generator, crop: int = CROP, context: float = CONTEXT
 ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """Every image's training crops, freshly jittered, with labels and geometry, as arrays."""
     crops, labels, geom = [], [], []
     for i in range(len(data)):
         unknown = data.hard[i] if data.hard else np.zeros((0, 4), np.float32)
         trunc = data.truncation[i] if data.truncation else np.zeros(len(data.boxes[i]))
-        c, lab, g = sample_image(data.images[i], data.boxes[i], data.labels[i], trunc, unknown, rng)
+        c, lab, g = sample_image(
+            data.images[i], data.boxes[i], data.labels[i], trunc, unknown, rng, 1, crop, context
+        )
         crops.append(c)
         labels.append(lab)
         geom.append(g)
@@ -195,7 +200,7 @@ def fit(
     while not schedule.done():
         epoch += 1
         if epoch % 2 == 1:  # fresh box jitter every other epoch (the crops take seconds)
-            crops, labels, geom = build_epoch(data, rng)
+            crops, labels, geom = build_epoch(data, rng, args.crop, args.context)
         order = rng.permutation(len(labels))
         batch = min(args.batch, len(order))  # a tiny dataset still trains (smoke tests)
         net.train()
@@ -230,8 +235,8 @@ def train(args: argparse.Namespace) -> dict:
     rng = np.random.default_rng(args.seed)
     data = load_training_data(args)
     val = load_split(args.val, "test")
-    vc, vl, vg = build_epoch(val, np.random.default_rng(12345))
-    net = VerifierNet(WIDTHS, geometry=args.geometry)
+    vc, vl, vg = build_epoch(val, np.random.default_rng(12345), args.crop, args.context)
+    net = VerifierNet(WIDTHS, geometry=args.geometry, crop=args.crop)
     t0 = time.monotonic()
     epochs, steps, history = fit(net, data, args, rng)
     minutes = (time.monotonic() - t0) / 60
@@ -239,8 +244,8 @@ def train(args: argparse.Namespace) -> dict:
     meta = {
         "widths": list(WIDTHS),
         "geometry": net.geometry,
-        "crop": CROP,
-        "context": CONTEXT,
+        "crop": args.crop,
+        "context": args.context,
         "labels": list(LABELS),
         "args": json.loads(json.dumps(vars(args), default=str)),
         "data": [str(d) for d in args.data],
@@ -280,6 +285,10 @@ def get_args_parser() -> argparse.ArgumentParser:
         action="store_true",
         help="also give the network the box's place and size in the frame (box_geometry); "
         "off in the shipped recipe: it did not help on validation (issue 15)",
+    )
+    p.add_argument("--crop", type=int, default=CROP, help="crop side in pixels (a multiple of 8)")
+    p.add_argument(
+        "--context", type=float, default=CONTEXT, help="crop side / the box's longer side"
     )
     p.add_argument("--no-progress", action="store_true")
     return p

@@ -14,7 +14,7 @@ def detector():
     import torch
 
     torch.set_num_threads(1)
-    return FasterRCNNDetector(DEFAULT_WEIGHTS)
+    return FasterRCNNDetector(DEFAULT_WEIGHTS, tta="none")  # the checkpoint alone, one view
 
 
 @pytest.fixture(scope="module")
@@ -24,7 +24,8 @@ def served():
 
     torch.set_num_threads(1)
     det = make_detector("faster-rcnn")
-    assert det.verifier is not None and det.model_id.endswith(det.verifier.model_id)
+    assert det.verifier is not None and det.verifier.views == 4
+    assert det.model_id.endswith(f"+{det.verifier.model_id}+flips")  # the default test-time views
     return det
 
 
@@ -73,3 +74,42 @@ def test_ignores_unknown_objects(render_scene, served):
     assert not on_unknown, f"detections on unknown objects: {on_unknown}"
     assert not other_fp, f"false positives elsewhere: {other_fp}"
     assert not missed, f"objects missed: {missed}"
+
+
+def test_flipped_views_map_back_to_the_frame():
+    from grasp_detector.detect import class_nms, flipped_views, merge_flipped
+
+    rgb = np.zeros((224, 224, 3), np.uint8)
+    rgb[20:40, 10:30] = 255
+    views = flipped_views(rgb)
+    assert views[1][20:40, 194:214].min() == 255 and views[2][184:204, 10:30].min() == 255
+    box = np.array([[10, 20, 30, 40]], np.float32)
+    outs = [
+        {"boxes": box, "labels": np.array([1]), "scores": np.array([0.9], np.float32)},
+        {"boxes": np.array([[194, 20, 214, 40]], np.float32), "labels": np.array([1]),
+         "scores": np.array([0.8], np.float32)},
+        {"boxes": np.array([[10, 184, 30, 204]], np.float32), "labels": np.array([2]),
+         "scores": np.array([0.7], np.float32)},
+    ]  # fmt: skip
+    merged = merge_flipped(outs, 224, 224)
+    assert np.allclose(merged["boxes"], np.repeat(box, 3, 0))  # the same place, three times
+    out = class_nms(merged)  # without a verifier: per class, the best box of each class stays
+    assert list(out["labels"]) == [1, 2] and np.allclose(out["scores"], [0.9, 0.7])
+
+
+def test_test_time_views_are_a_choice(served):
+    rgb = np.zeros((224, 224, 3), np.uint8)
+    one = make_detector("faster-rcnn", tta="none")
+    assert one.verifier.views == 1 and not one.model_id.endswith("+flips")
+    assert served.model_id == one.model_id + "+flips"
+    assert isinstance(one.detect(rgb), list) and isinstance(served.detect(rgb), list)
+    with pytest.raises(ValueError, match="unknown test-time augmentation 'mirror'"):
+        make_detector("faster-rcnn", tta="mirror")
+
+
+def test_flips_find_the_three_objects_in_a_seeded_scene(render_scene, served):
+    rgb, truth = render_scene(7)
+    dets = served.detect(rgb)
+    assert sorted(d.label for d in dets) == sorted(truth), dets
+    for d in dets:
+        assert iou(np.array([d.box]), truth[d.label][None])[0, 0] > 0.8, (d, truth[d.label])

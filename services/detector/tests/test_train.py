@@ -29,7 +29,7 @@ def test_train_command_makes_detector_and_verifier(tmp_path, capsys):
     assert (export.parent / "MODEL_CARD.generated.md").is_file()
     assert not (export.parent / "MODEL_CARD.md").exists()  # the hand-written card is kept
     det = make_detector("faster-rcnn", export, verifier=export.parent / "verifier.pt")
-    assert det.model_id == f"{summary['model_id']}+{summary['verifier']['model_id']}"
+    assert det.model_id == f"{summary['model_id']}+{summary['verifier']['model_id']}+flips"
     import numpy as np
 
     assert isinstance(det.detect(np.zeros((224, 224, 3), np.uint8)), list)

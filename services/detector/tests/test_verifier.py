@@ -56,6 +56,21 @@ def test_checkpoint_round_trip_and_bad_files(tmp_path):
         load_verifier(tmp_path / "other.pt")
 
 
+def test_a_checkpoint_carries_its_crop_side_and_context(tmp_path):
+    img = np.zeros((224, 224, 3), np.uint8)
+    img[100:124, 100:124] = 255  # a white 24 px square
+    (tight,) = crop_boxes(img, np.array([[100, 100, 124, 124]]), 48, 1.0)
+    assert tight.shape == (48, 48, 3) and tight[2:-2, 2:-2].min() == 255  # the box only
+    net = VerifierNet((8, 16, 16), crop=48)
+    save_verifier(net, tmp_path / "v48.pt", {"widths": [8, 16, 16], "crop": 48, "context": 1.6})
+    v = load_verifier(tmp_path / "v48.pt")
+    assert v.net.crop == 48 and v.context == 1.6
+    p = v.probabilities(img, np.array([[100, 100, 124, 124]], np.float32))
+    assert p.shape == (1, len(LABELS)) and np.isclose(p.sum(), 1.0)
+    with pytest.raises(ValueError, match="multiple of 8"):
+        VerifierNet((8, 16, 16), crop=30)
+
+
 def test_rescore_keeps_the_detectors_class_and_merges_duplicates(tmp_path):
     net = VerifierNet((8, 16, 16))
     with torch.no_grad():  # a net that always says "toroid": logits from the bias only
@@ -106,7 +121,9 @@ def test_training_stops_at_a_non_finite_loss_before_the_step():
     with torch.no_grad():
         net.head[-1].bias.fill_(float("nan"))
     before = [p.detach().clone() for p in net.features.parameters()]
-    args = argparse.Namespace(lr=4e-3, minutes=1.0, batch=128, no_progress=True)
+    args = argparse.Namespace(
+        lr=4e-3, minutes=1.0, batch=128, no_progress=True, crop=CROP, context=1.3
+    )
     with pytest.raises(NonFiniteLoss, match="verifier epoch 1, step 1"):
         fit(net, data, args, np.random.default_rng(0))
     assert all(torch.equal(a, b) for a, b in zip(before, net.features.parameters(), strict=True))
@@ -154,3 +171,39 @@ def test_a_geometry_verifier_round_trips_and_reads_place_and_size(tmp_path):
     a = Verifier(v.net, v.model_id, v.meta).probabilities(img, np.array([[10, 10, 40, 40.0]]))
     b = v.probabilities(img, np.array([[150, 150, 180, 180.0]]))  # same black crop, elsewhere
     assert a.shape == (1, 5) and not np.allclose(a, b)
+
+
+def test_dihedral_views_turn_the_box_geometry_with_the_crop():
+    from grasp_detector.verifier import box_geometry, dihedral_views
+
+    box = np.array([[150, 40, 190, 60]], np.float32)  # right of centre, near the top
+    img = np.zeros((224, 224, 3), np.uint8)
+    img[40:60, 150:190] = 255
+    x = torch.from_numpy(img).permute(2, 0, 1)[None].float()
+    g = torch.from_numpy(box_geometry(box))
+    xs, gs = dihedral_views(x, g, 8)
+    assert xs.shape == (8, 3, 224, 224) and gs.shape == (8, 4)
+    for k in range(8):  # each view's geometry is that of the box in the turned frame
+        frame = xs[k, 0].numpy() > 0
+        ys, xx = np.nonzero(frame)
+        turned = np.array([[xx.min(), ys.min(), xx.max() + 1, ys.max() + 1]], np.float32)
+        assert np.allclose(gs[k].numpy(), box_geometry(turned)[0], atol=1e-5), k
+    with pytest.raises(ValueError, match="views must be"):
+        dihedral_views(x, g, 3)
+
+
+def test_verifier_views_average_the_turned_crops(tmp_path):
+    net = VerifierNet((8, 16, 16))
+    save_verifier(net, tmp_path / "v.pt", {"widths": [8, 16, 16]})
+    v = load_verifier(tmp_path / "v.pt")
+    rng = np.random.default_rng(0)
+    img = rng.integers(0, 255, (224, 224, 3), dtype=np.uint8)
+    boxes = np.array([[20, 30, 60, 80], [100, 100, 150, 130]], np.float32)
+    one = v.probabilities(img, boxes)
+    v.views = 4
+    four = v.probabilities(img, boxes)
+    c = torch.from_numpy(crop_boxes(img, boxes)).permute(0, 3, 1, 2).float() / 255
+    turned = [c, c.flip(3), torch.rot90(c, 1, (2, 3)), torch.rot90(c, 1, (2, 3)).flip(3)]
+    with torch.inference_mode():
+        want = torch.stack([torch.softmax(v.net(t), 1) for t in turned]).mean(0).numpy()
+    assert np.allclose(four, want, atol=1e-5) and not np.allclose(four, one, atol=1e-4)
