@@ -31,6 +31,8 @@ def test_quick_report_puts_the_paper_beside_our_measurements(tmp_path):
     # for its file, and the fault matrix is summarised, not dumped
     saved = json.loads((out / "report.json").read_text())
     args = [sys.executable, "-m", "grasp_operator", "report", "--out", str(tmp_path / "again")]
+    # one miss in 1,853 objects must show, not round to 100.0 %
+    saved["detector"]["recall_by_truncation"] = {"cut_0_25": {"objects": 1853, "recall": 0.9995}}
     for name in ("detector", "angle", "pick", "bus"):
         (tmp_path / f"{name}.json").write_text(json.dumps(saved[name]))
         args += [f"--{name}-json", str(tmp_path / f"{name}.json"), f"--{name}-cmd", f"cmd-{name}"]
@@ -55,6 +57,8 @@ def test_quick_report_puts_the_paper_beside_our_measurements(tmp_path):
     page = (tmp_path / "again" / "report.md").read_text()
     row = next(line for line in page.splitlines() if line.startswith("| Classification accuracy"))
     assert row.endswith("`cmd-detector` |"), row
+    row = next(line for line in page.splitlines() if line.startswith("| Recall by how much"))
+    assert "0-25% cut: 99.95% (1852 of 1853)" in row, row
     row = next(line for line in page.splitlines() if line.startswith("| Faults survived"))
     assert "ok: 2 faults (KILL sim, STOP router); 2/2 reported failure" in row, row
     assert "arm moved 0.0 rad after the return" in row and "replicas 10/10" in row, row

@@ -126,6 +126,13 @@ def _pct(v: float | None) -> str:
     return "n/a" if v is None else f"{100 * v:.1f}%"
 
 
+def _found(recall: float | None, n: int) -> str:
+    """'99.95% (1852 of 1853)': a rounded 100.0% must not hide a miss."""
+    if recall is None:
+        return f"n/a of {n}"
+    return f"{100 * recall:.2f}% ({round(recall * n)} of {n})"
+
+
 def _speed_row(m: dict[str, tuple[dict, str]]) -> tuple[str, str, str, str]:
     """Detection speed: the detector bench's in-process figure (1 thread) when it ran.
 
@@ -198,8 +205,7 @@ def _extra_rows(m: dict[str, tuple[dict, str]]) -> list[tuple[str, str, str, str
     cuts = det.get("recall_by_truncation")
     if cuts:
         text = ", ".join(
-            f"{k.removeprefix('cut_').replace('_', '-')}% cut: {_pct(v['recall'])}"
-            f" of {v['objects']}"
+            f"{k.removeprefix('cut_').replace('_', '-')}% cut: {_found(v['recall'], v['objects'])}"
             for k, v in cuts.items()
         )
         rows.append(
