@@ -115,8 +115,11 @@ def test_the_page_shows_live_frames_and_health(console, browser):
     )
     assert js(browser, "window.zgrasp.shown") > 0 and js(browser, "window.zgrasp.size") == 448
     wait_for(browser, "document.getElementById('health-planner')", 10, "the health pills")
-    for svc in ("sim", "detector", "angle", "planner"):
-        assert browser.find_element(By.ID, f"health-{svc}").text == f"{svc}: alive"
+    for svc in ("sim", "detector", "angle", "planner"):  # read in the page: it re-renders
+        pill = f"document.getElementById('health-{svc}')"
+        wait_for(
+            browser, f"{pill} && {pill}.innerText.trim() === '{svc}: alive'", 5, f"{svc} alive"
+        )
     wait_for(browser, "document.getElementById('joints').rows.length === 4", 5, "joint values")
 
 

@@ -8,6 +8,8 @@ R-CNN (faster_rcnn) and the classic OpenCV pipeline (grasp_detector.classic).
 from __future__ import annotations
 
 import argparse
+import copy
+import dataclasses
 import threading
 from pathlib import Path
 from typing import Protocol
@@ -71,23 +73,38 @@ class FasterRCNNDetector:
 
             self.verifier = load_verifier(verifier)
             self._rescore = rescore
-        from grasp_detector.verifier import VIEWS
-
-        if tta not in TTA:
-            raise ValueError(f"unknown test-time augmentation {tta!r} (known: {', '.join(TTA)})")
-        self.flips = tta == "flips"
-        if self.verifier is not None:
-            self.verifier.views = VIEWS if self.flips else 1
-        self.model_id = (
+        self._networks_id = (
             loaded.model_id
             if self.verifier is None
             else f"{loaded.model_id}+{self.verifier.model_id}"
-        ) + ("+flips" if self.flips else "")
+        )
+        self._set_tta(tta)
         self.config = loaded.config
         self.meta = loaded.meta
         self.path = loaded.path
         self.score_threshold = score_threshold
         self._lock = threading.Lock()  # one inference at a time: the threads are set per process
+
+    def _set_tta(self, tta: str) -> None:
+        from grasp_detector.verifier import VIEWS
+
+        if tta not in TTA:
+            raise ValueError(f"unknown test-time augmentation {tta!r} (known: {', '.join(TTA)})")
+        self.tta = tta
+        self.flips = tta == "flips"
+        if self.verifier is not None:  # a copy: a with_tta twin shares the network, not views
+            self.verifier = dataclasses.replace(self.verifier, views=VIEWS if self.flips else 1)
+        self.model_id = self._networks_id + ("+flips" if self.flips else "")
+
+    def with_tta(self, tta: str) -> FasterRCNNDetector:
+        """The same networks with other test-time views (the service's stream uses one view).
+
+        Nothing is loaded twice, and the twin shares this detector's lock: one inference at
+        a time across both, as the torch threads are set per process.
+        """
+        twin = copy.copy(self)
+        twin._set_tta(tta)
+        return twin
 
     def raw(self, rgb: np.ndarray) -> dict[str, np.ndarray]:
         """All of the model's detections (score >= its box_score_thresh) as numpy arrays."""

@@ -11,6 +11,8 @@ from grasp_bus.server import serve_until_signal
 from grasp_detector.detect import (
     DEFAULT_SCORE_THRESHOLD,
     MODELS,
+    TTA,
+    FasterRCNNDetector,
     add_verifier_arg,
 )
 
@@ -52,6 +54,13 @@ def build_parser() -> argparse.ArgumentParser:
         default=1,
         help="torch threads (1: the sim renderer and the angle service share the cores)",
     )
+    p.add_argument(
+        "--stream-tta",
+        choices=TTA,
+        default="none",
+        help="test-time views of the stream (Faster R-CNN): 'none' (the default) keeps it "
+        "cheap at the camera's rate; detect queries, what the planner acts on, use --tta",
+    )
     p.add_argument("--workers", type=int, default=2, help="queries answered in parallel")
     p.add_argument(
         "--max-frame-age",
@@ -91,6 +100,9 @@ def main(argv: list[str] | None = None) -> int:
         return 1
     detector.detect(np.zeros((IMAGE_SIZE, IMAGE_SIZE, 3), np.uint8))  # warm-up: first call is slow
     log.info("model %s (score >= %.2f)", detector.model_id, args.score_threshold)
+    stream_detector = (
+        detector.with_tta(args.stream_tta) if isinstance(detector, FasterRCNNDetector) else detector
+    )
     return serve_until_signal(
         config_from_args(args, "detector"),
         lambda session: DetectorService(
@@ -99,6 +111,7 @@ def main(argv: list[str] | None = None) -> int:
             stream=args.stream,
             workers=args.workers,
             max_frame_age=args.max_frame_age,
+            stream_detector=stream_detector,
         ),
         "grasp-detector",
         f"{args.model}, stream {'on' if args.stream else 'off'}, {args.threads} thread(s)",

@@ -73,9 +73,13 @@ class DetectorService:
         workers: int = 2,
         max_frame_age: float = 1.0,
         instance: str | None = None,
+        stream_detector: Detector | None = None,
     ) -> None:
         self.session = session
         self.detector = detector
+        # the stream may run a cheaper pipeline (main's --stream-tta): at the camera's rate
+        # the queries' three views would take most of a core of this 2-core machine
+        self.stream_detector = stream_detector or detector
         self.max_frame_age = max_frame_age
         self.stats = {
             "queries": 0,
@@ -118,15 +122,21 @@ class DetectorService:
         )
 
     def run(
-        self, rgb: np.ndarray, seq: int = 0, stamp: float = 0.0, min_score: float | None = None
+        self,
+        rgb: np.ndarray,
+        seq: int = 0,
+        stamp: float = 0.0,
+        min_score: float | None = None,
+        detector: Detector | None = None,
     ) -> DetectReply:
         """Detect in one image (down to ``min_score`` if given) and wrap the result as a reply."""
+        detector = detector or self.detector
         t = time.perf_counter()
-        dets = self.detector.detect(rgb, min_score)
+        dets = detector.detect(rgb, min_score)
         ms = (time.perf_counter() - t) * 1000
         return DetectReply(
             detections=dets,
-            model=self.detector.model_id,
+            model=detector.model_id,
             seq=seq,
             inference_ms=round(ms, 3),
             stamp=stamp,
@@ -184,7 +194,12 @@ class DetectorService:
                     with self._lock:
                         self.stats["frames_stale"] += 1
                     continue
-                reply = self.run(image_array(frame.image), seq=frame.seq, stamp=frame.stamp)
+                reply = self.run(
+                    image_array(frame.image),
+                    seq=frame.seq,
+                    stamp=frame.stamp,
+                    detector=self.stream_detector,
+                )
                 publish.put(self._pub, reply)
                 with self._lock:
                     self.stats["frames_done"] += 1

@@ -113,3 +113,13 @@ def test_flips_find_the_three_objects_in_a_seeded_scene(render_scene, served):
     assert sorted(d.label for d in dets) == sorted(truth), dets
     for d in dets:
         assert iou(np.array([d.box]), truth[d.label][None])[0, 0] > 0.8, (d, truth[d.label])
+
+
+def test_a_one_view_twin_shares_the_networks_and_the_lock(served):
+    twin = served.with_tta("none")
+    assert twin.model is served.model and twin._lock is served._lock
+    assert twin.verifier.net is served.verifier.net and twin.verifier.views == 1
+    assert served.verifier.views == 4 and served.model_id.endswith("+flips")  # unchanged
+    assert twin.model_id == served.model_id.removesuffix("+flips")
+    rgb = np.zeros((224, 224, 3), np.uint8)
+    assert twin.raw(rgb)["boxes"].shape[1] == 4

@@ -177,6 +177,33 @@ def test_stream_publishes_detections_for_frames(service, session):
     assert all(r.model == "stub-v0" and r.stamp > 0 for r in got)
 
 
+def test_the_stream_may_run_its_own_cheaper_detector(session):
+    """--stream-tta: frames go to the stream's detector, queries to the main one."""
+    fast = StubDetector()
+    fast.model_id = "stub-one-view"
+    svc = DetectorService(
+        session, StubDetector(), stream=True, max_frame_age=0, stream_detector=fast
+    )
+    got = []
+    sub = session.declare_subscriber(
+        keys.DETECTOR_DETECTIONS, lambda s: got.append(decode(s.payload.to_bytes(), DetectReply))
+    )
+    pub = session.declare_publisher(keys.SIM_FRAME)
+    try:
+        _wait(lambda: pub.matching_status.matching, "the service to subscribe to frames")
+        pub.put(encode(_frame(1)))
+        _wait(lambda: len(got) >= 1, "the detections of frame 1")
+        rep = call_retry(
+            session, keys.DETECTOR_DETECT, DetectRequest(image=Image.from_array(RGB)), DetectReply
+        )
+    finally:
+        sub.undeclare()
+        pub.undeclare()
+        svc.close()
+    assert got[0].model == "stub-one-view" and fast.calls == 1
+    assert rep.model == "stub-v0" and svc.detector.calls == 1
+
+
 def test_stream_keeps_only_the_latest_frame(router):
     """A busy model sees the newest frame next, never a backlog; stale frames are dropped.
 
