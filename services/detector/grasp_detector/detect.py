@@ -46,7 +46,7 @@ class FasterRCNNDetector:
     dihedral views (grasp_detector.verifier.VIEWS). Chosen on the validation sets (1,600
     images of seeds 110000-110015 and 110113): misses fell from 18 to 11 (low contrast 0.93
     -> 0.98, objects cut 50-75 % 0.93 -> 0.95) and false positives on unknown objects from
-    0.020 to 0.010 per image; detect() takes 3-4x as long (37 against 11 ms p50, 2 threads).
+    0.020 to 0.010 per image; detect() takes 3-4x as long (34-37 against 11 ms p50, 2 threads).
     The model id then ends in ``+flips``; ``tta="none"`` is the single view.
     """
 
