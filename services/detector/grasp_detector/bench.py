@@ -28,7 +28,7 @@ from grasp_bus.config import DEFAULT_ENDPOINT, make_config
 from grasp_bus.launch import Proc, start_router, start_service
 from grasp_bus.messages import CaptureRequest, DetectReply, DetectRequest, Frame, decode, encode
 from grasp_bus.report import print_report
-from grasp_detector.detect import add_verifier_arg
+from grasp_detector.detect import DEFAULT_TTA, add_verifier_arg
 from grasp_robotics.images import image_to_array
 
 
@@ -51,7 +51,7 @@ def in_process(
     images: list[np.ndarray],
     n: int,
     verifier: str | None = "default",
-    tta: str = "flips",
+    tta: str = DEFAULT_TTA,
 ) -> dict:
     """Median/p99 of detector.detect() in this process, at 1 and 2 torch threads."""
     from grasp_detector.detect import make_detector

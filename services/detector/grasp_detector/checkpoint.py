@@ -23,7 +23,7 @@ from torch import nn
 from torchvision.models.detection import FasterRCNN
 
 from grasp_detector.model import CLASSES, ModelConfig, build_model
-from grasp_detector.verifier import Verifier, VerifierNet
+from grasp_detector.verifier import CROP, Verifier, VerifierNet
 
 DETECTOR_FORMAT = "grasp-detector/1"
 VERIFIER_FORMAT = "grasp-verifier/1"
@@ -158,7 +158,7 @@ def load_verifier(path: str | Path) -> Verifier:
         )
     meta = ck["meta"]
     net = VerifierNet(
-        tuple(meta["widths"]), geometry=bool(meta.get("geometry")), crop=int(meta.get("crop", 32))
+        tuple(meta["widths"]), geometry=bool(meta.get("geometry")), crop=int(meta.get("crop", CROP))
     )
     try:
         net.load_state_dict(ck["state_dict"])

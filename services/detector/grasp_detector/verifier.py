@@ -140,28 +140,37 @@ def to_batch(crops: np.ndarray) -> torch.Tensor:
     return torch.from_numpy(np.ascontiguousarray(crops)).permute(0, 3, 1, 2).float().div_(255.0)
 
 
-def dihedral_views(x: torch.Tensor, g: torch.Tensor, n: int) -> tuple[torch.Tensor, torch.Tensor]:
+def turn_geometry(g: np.ndarray, k: int = 1, mirror: bool = False) -> np.ndarray:
+    """box_geometry rows after ``k`` quarter turns of the crop, then a mirror if ``mirror``.
+
+    As if the whole frame had been turned (counter-clockwise, then left-right): a quarter turn maps the centre offset (dx, dy) to (dy, -dx) and swaps the sides; a
+    mirror negates dx. Training's augment and the test-time dihedral_views both use it.
+    """
+    g = np.array(g, np.float32)
+    for _ in range(k % 4):
+        g = g[..., [1, 0, 3, 2]] * np.array([1, -1, 1, 1], np.float32)
+    if mirror:
+        g[..., 0] = -g[..., 0]
+    return g
+
+
+def dihedral_views(x: torch.Tensor, g: np.ndarray, n: int) -> tuple[torch.Tensor, torch.Tensor]:
     """The first ``n`` (1, 2, 4, 8) dihedral views of crops ``x`` (N, 3, H, W), stacked.
 
     Views: quarter turns k = 0, 1, 2, 3 counter-clockwise, each as it is and mirrored left to
-    right (order: k=0, k=0 mirrored, k=1, k=1 mirrored, ...). The box geometry ``g`` turns
-    with its crop, as in training's augment (a quarter turn maps (dx, dy, w, h) to
-    (dy, -dx, h, w), a mirror negates dx). The verifier trains on all eight (augment), so
-    each is a fair second look.
+    right (order: k=0, k=0 mirrored, k=1, k=1 mirrored, ...); the box geometry ``g``
+    (N, GEOMETRY) turns with its crop (turn_geometry). The verifier trains on all eight
+    (augment), so each is a fair second look.
     """
     if n not in (1, 2, 4, 8):
         raise ValueError(f"views must be 1, 2, 4 or 8, not {n}")
     xs, gs = [], []
-    for k in range(4):
+    for v in range(n):
+        k, mirror = divmod(v, 2)
         xk = torch.rot90(x, k, (2, 3))
-        gk = g.clone()
-        for _ in range(k):
-            gk = torch.stack([gk[:, 1], -gk[:, 0], gk[:, 3], gk[:, 2]], dim=1)
-        gm = gk.clone()
-        gm[:, 0] = -gm[:, 0]
-        xs += [xk, xk.flip(3)]
-        gs += [gk, gm]
-    return torch.cat(xs[:n]), torch.cat(gs[:n])
+        xs.append(xk.flip(3) if mirror else xk)
+        gs.append(turn_geometry(g, k, bool(mirror)))
+    return torch.cat(xs), torch.from_numpy(np.concatenate(gs))
 
 
 @dataclass
@@ -178,7 +187,7 @@ class Verifier:
         """(N, 5) class probabilities (LABELS order) of the boxes in one image."""
         if len(boxes) == 0:
             return np.zeros((0, len(LABELS)), np.float32)
-        g = torch.from_numpy(box_geometry(boxes, rgb.shape[1]))
+        g = box_geometry(boxes, rgb.shape[1])
         x = to_batch(crop_boxes(rgb, boxes, self.net.crop, self.context))
         xs, gs = dihedral_views(x, g, self.views)
         logits = self.net(xs, gs if self.net.geometry else None)

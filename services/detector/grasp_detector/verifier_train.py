@@ -48,6 +48,7 @@ from grasp_detector.verifier import (
     box_geometry,
     crop_boxes,
     to_batch,
+    turn_geometry,
 )
 
 log = logging.getLogger("grasp-detector.verifier")
@@ -108,20 +109,18 @@ def augment(
 ) -> tuple[np.ndarray, np.ndarray]:
     """Dihedral turn/flip per crop (a top-down view has no up) and colour jitter.
 
-    The box geometry turns with its crop, as if the whole frame had been turned: a quarter
-    turn counter-clockwise maps the centre offset (dx, dy) to (dy, -dx) and swaps the sides,
-    a mirror negates dx.
+    The box geometry turns with its crop, as if the whole frame had been turned
+    (verifier.turn_geometry).
     """
     out = np.empty_like(crops)
     g = geom.copy()
     for i, c in enumerate(crops):
         k = int(rng.integers(4))
         c = np.rot90(c, k)
-        for _ in range(k):
-            g[i] = [g[i, 1], -g[i, 0], g[i, 3], g[i, 2]]
-        if rng.random() < 0.5:
+        mirror = rng.random() < 0.5
+        if mirror:
             c = c[:, ::-1]
-            g[i, 0] = -g[i, 0]
+        g[i] = turn_geometry(g[i], k, mirror)
         c = c[..., rng.permutation(3)] if rng.random() < 0.5 else c
         f = c.astype(np.float32) * rng.uniform(0.75, 1.25) + rng.uniform(-20, 20)
         out[i] = np.clip(f, 0, 255).astype(np.uint8)
@@ -137,8 +136,9 @@ def build_epoch(
         unknown = data.hard[i] if data.hard else np.zeros((0, 4), np.float32)
         trunc = data.truncation[i] if data.truncation else np.zeros(len(data.boxes[i]))
         c, lab, g = sample_image(
-            data.images[i], data.boxes[i], data.labels[i], trunc, unknown, rng, 1, crop, context
-        )
+            data.images[i], data.boxes[i], data.labels[i], trunc, unknown, rng,
+            crop=crop, context=context,
+        )  # fmt: skip
         crops.append(c)
         labels.append(lab)
         geom.append(g)

@@ -1,5 +1,6 @@
 """DetectorService in-process on a real router: detect, clear errors for bad input, stream."""
 
+import contextlib
 import threading
 import time
 
@@ -157,9 +158,9 @@ def test_jpeg_of_wrong_size_is_refused():
         image_array(Image(width=224, height=224, encoding="jpeg", data=buf.tobytes()))
 
 
-def test_stream_publishes_detections_for_frames(service, session):
-    """One detection per streamed frame, in order, from the model (frames sent one at a time,
-    each after the previous one's detections, so the one-slot buffer never replaces any)."""
+@contextlib.contextmanager
+def _streaming(session):
+    """A frame publisher the service has subscribed to, and the detections it publishes."""
     got = []
     sub = session.declare_subscriber(
         keys.DETECTOR_DETECTIONS, lambda s: got.append(decode(s.payload.to_bytes(), DetectReply))
@@ -167,12 +168,19 @@ def test_stream_publishes_detections_for_frames(service, session):
     pub = session.declare_publisher(keys.SIM_FRAME)
     try:
         _wait(lambda: pub.matching_status.matching, "the service to subscribe to frames")
-        for seq in range(1, 6):
-            pub.put(encode(_frame(seq)))
-            _wait(lambda n=seq: len(got) >= n, f"the detections of frame {seq}")
+        yield pub, got
     finally:
         sub.undeclare()
         pub.undeclare()
+
+
+def test_stream_publishes_detections_for_frames(service, session):
+    """One detection per streamed frame, in order, from the model (frames sent one at a time,
+    each after the previous one's detections, so the one-slot buffer never replaces any)."""
+    with _streaming(session) as (pub, got):
+        for seq in range(1, 6):
+            pub.put(encode(_frame(seq)))
+            _wait(lambda n=seq: len(got) >= n, f"the detections of frame {seq}")
     assert [r.seq for r in got] == [1, 2, 3, 4, 5]
     assert all(r.model == "stub-v0" and r.stamp > 0 for r in got)
 
@@ -184,21 +192,17 @@ def test_the_stream_may_run_its_own_cheaper_detector(session):
     svc = DetectorService(
         session, StubDetector(), stream=True, max_frame_age=0, stream_detector=fast
     )
-    got = []
-    sub = session.declare_subscriber(
-        keys.DETECTOR_DETECTIONS, lambda s: got.append(decode(s.payload.to_bytes(), DetectReply))
-    )
-    pub = session.declare_publisher(keys.SIM_FRAME)
     try:
-        _wait(lambda: pub.matching_status.matching, "the service to subscribe to frames")
-        pub.put(encode(_frame(1)))
-        _wait(lambda: len(got) >= 1, "the detections of frame 1")
-        rep = call_retry(
-            session, keys.DETECTOR_DETECT, DetectRequest(image=Image.from_array(RGB)), DetectReply
-        )
+        with _streaming(session) as (pub, got):
+            pub.put(encode(_frame(1)))
+            _wait(lambda: len(got) >= 1, "the detections of frame 1")
+            rep = call_retry(
+                session,
+                keys.DETECTOR_DETECT,
+                DetectRequest(image=Image.from_array(RGB)),
+                DetectReply,
+            )
     finally:
-        sub.undeclare()
-        pub.undeclare()
         svc.close()
     assert got[0].model == "stub-one-view" and fast.calls == 1
     assert rep.model == "stub-v0" and svc.detector.calls == 1

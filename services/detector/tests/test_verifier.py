@@ -180,7 +180,7 @@ def test_dihedral_views_turn_the_box_geometry_with_the_crop():
     img = np.zeros((224, 224, 3), np.uint8)
     img[40:60, 150:190] = 255
     x = torch.from_numpy(img).permute(2, 0, 1)[None].float()
-    g = torch.from_numpy(box_geometry(box))
+    g = box_geometry(box)
     xs, gs = dihedral_views(x, g, 8)
     assert xs.shape == (8, 3, 224, 224) and gs.shape == (8, 4)
     for k in range(8):  # each view's geometry is that of the box in the turned frame
