@@ -14,6 +14,9 @@ Each case is a pure function of its scene seed (all randomness from
   (The camera is 6-12 cm beyond the occluder; of 12 poses the one hiding most is kept.)
 - ``cut_25_50`` / ``cut_50_75``: the camera is moved so that the frame cuts the subject by
   that fraction (the dataset's truncation measure).
+- ``arm_shadow``: the scene's own lights, and the arm placed so that the shadow of a part
+  of the gripper (palm, finger, camera housing) falls on the subject's top: the sharp
+  patch under which two whole cylinders went unseen on fresh seed 220000.
 """
 
 from __future__ import annotations
@@ -22,6 +25,7 @@ import colorsys
 import math
 from dataclasses import dataclass, replace
 
+import mujoco
 import numpy as np
 
 from grasp_sim.catalogue import DISTRACTORS, OBJECT_SPECS, WORKSPACE, min_distance
@@ -30,7 +34,15 @@ from grasp_sim.scene import LightSpec, PlacedObject, SceneSpec, random_colour
 from grasp_sim.views import DetectionView, truncations
 from grasp_sim.world import OBJECT_CLASSES, World
 
-HARD_CASES = ("low_contrast", "deep_shadow", "discs", "occluded", "cut_25_50", "cut_50_75")
+HARD_CASES = (
+    "low_contrast",
+    "deep_shadow",
+    "discs",
+    "occluded",
+    "cut_25_50",
+    "cut_50_75",
+    "arm_shadow",
+)
 CUT_RANGES = {"cut_25_50": (0.25, 0.5), "cut_50_75": (0.5, 0.75)}
 ROUND_UNKNOWNS = ("distractor0", "distractor4", "distractor5")  # sphere, hex prism, disc
 HEIGHTS = {"cylinder": 0.06, "parallelepiped": 0.05, "toroid": 0.018}
@@ -200,6 +212,76 @@ def _deep_shadow(world: World, rng, seed: int, subject: str) -> HardView:
     return HardView("deep_shadow", subject, DetectionView(spec, q), occluder)
 
 
+def gripper_geoms(world: World) -> list[int]:
+    """Geoms of the mounted gripper's subtree (palm, fingers, camera housing): shadow casters."""
+    m = world.model
+    root = mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_BODY, "gripper")
+
+    def under(b: int) -> bool:
+        while b > 0:
+            if b == root:
+                return True
+            b = int(m.body_parentid[b])
+        return False
+
+    visible = (m.geom_group < 3) & (m.geom_rgba[:, 3] > 0)  # groups the renderer draws
+    return [g for g in range(m.ngeom) if visible[g] and under(int(m.geom_bodyid[g]))]
+
+
+def _shadow_point(world: World, g: int, local: np.ndarray, d: np.ndarray, h: float) -> np.ndarray:
+    """Where the directional light ``d`` throws point ``local`` of geom ``g`` on the plane z = h."""
+    p = world.data.geom_xpos[g] + world.data.geom_xmat[g].reshape(3, 3) @ local
+    return p + d * (h - p[2]) / d[2]
+
+
+def _arm_shadow(world: World, renderer: FrameRenderer, rng, seed: int, subject: str) -> HardView:
+    """The scene's own key light, and the arm placed so a gripper part shades the subject's top.
+
+    A random point of a random visible gripper geom (palm, finger, camera housing) and a
+    random point within 0.8 radius of the subject's top centre: the tool is moved (four
+    corrections, like ``_look_at``) until the light throws the one onto the other. Of 12 such
+    poses (random low height, yaw, geom) the kept one has the frame cut the subject by at
+    most 25 % and the share of it shaded (``shaded``) nearest one half: a patch, not a blanket.
+    (Where no pose keeps the subject in view, the camera looks at it as in ``_near``.)
+    """
+    base = world.draw(seed, objects=[subject, *_others(rng, subject)], distractors=0)
+    world.apply(base)
+    d = np.asarray(base.lights[0].dir, dtype=float)
+    d = d / np.linalg.norm(d)
+    p = next(o for o in base.placements if o.name == subject)
+    kin = world.kinematics()
+    geoms = gripper_geoms(world)
+    best, best_key = world.observation_pose(), (math.inf, 0.0)
+    for _ in range(12):
+        g = int(rng.choice(geoms))
+        local = rng.uniform(-0.5, 0.5, 3) * world.model.geom_size[g]
+        r = OBJECT_SPECS[subject].radius * 0.8 * math.sqrt(rng.uniform())
+        t = rng.uniform(-math.pi, math.pi)
+        top = np.array([p.x + r * math.cos(t), p.y + r * math.sin(t)])
+        z, yaw = rng.uniform(0.22, 0.30), rng.uniform(-3, 3)
+        tx, ty = float(top[0]), float(top[1])
+        q = None
+        for _ in range(4):
+            try:
+                q = kin.ik(tx, ty, z, yaw)
+            except ValueError:
+                q = None
+                break
+            world.teleport_arm(q)
+            hit = _shadow_point(world, g, local, d, HEIGHTS[subject])
+            tx, ty = tx + float(top[0] - hit[0]), ty + float(top[1] - hit[1])
+        if q is None:
+            continue
+        cut = truncations(world, renderer, [subject], renderer.height)[subject]
+        dark = shaded(world, renderer, subject) if cut <= 0.25 else 0.0
+        key = (max(cut - 0.25, 0.0), abs(dark - 0.45))  # in view, then half shaded
+        if key < best_key:
+            best, best_key = q, key
+    if best_key[0] > 0:  # a low key light throws the gripper's shadow out of view: look anyway
+        best = _near(world, rng, base, subject)
+    return HardView("arm_shadow", subject, DetectionView(base, best))
+
+
 def _discs(world: World, rng, seed: int, subject: str) -> HardView:
     subject = "cylinder"
     unknown = [n for n in ROUND_UNKNOWNS if n == "distractor5" or rng.random() < 0.7]
@@ -290,7 +372,13 @@ def draw_hard_view(world: World, renderer: FrameRenderer, seed: int, case: str) 
         return _cut(world, renderer, rng, seed, subject, case)
     if case == "occluded":
         return _occluded(world, renderer, rng, seed, subject)
-    make = {"low_contrast": _low_contrast, "deep_shadow": _deep_shadow, "discs": _discs}[case]
+    if case == "arm_shadow":
+        return _arm_shadow(world, renderer, rng, seed, subject)
+    make = {
+        "low_contrast": _low_contrast,
+        "deep_shadow": _deep_shadow,
+        "discs": _discs,
+    }[case]
     return make(world, rng, seed, subject)
 
 
@@ -310,3 +398,26 @@ def occlusion(world: World, renderer: FrameRenderer, subject: str, occluder: str
     with world.lifted_away(occluder):
         alone = _pixels(world, renderer, subject)
     return round(1.0 - seen / alone, 4) if alone else 0.0
+
+
+def shaded(world: World, renderer: FrameRenderer, subject: str) -> float:
+    """Share of ``subject``'s visible pixels that the key light's shadows darken by > 20 %.
+
+    Renders again with the key light's shadows off (then on again): a pixel is shaded where
+    its brightness with shadows is below 0.8 of that without.
+    """
+    m = world.model
+    key = mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_LIGHT, "key")
+    g = renderer.snapshot(world, segmentation=True)
+    mask = object_masks(world, renderer.render_segmentation(g)).get(subject)
+    if mask is None or not mask.any():
+        return 0.0
+    lit = renderer.render(g).astype(float).sum(axis=2)
+    old = int(m.light_castshadow[key])
+    m.light_castshadow[key] = 0
+    try:
+        flat = renderer.render(renderer.snapshot(world)).astype(float).sum(axis=2)
+    finally:
+        m.light_castshadow[key] = old
+    dark = lit[mask] < 0.8 * flat[mask]
+    return round(float(dark.mean()), 4)

@@ -13,7 +13,14 @@ import pytest  # noqa: E402
 
 from grasp_sim.catalogue import OBJECT_SPECS  # noqa: E402
 from grasp_sim.dataset import make_detection, render_view, truncations  # noqa: E402
-from grasp_sim.hard import CUT_RANGES, HARD_CASES, draw_hard_view, occlusion  # noqa: E402
+from grasp_sim.hard import (  # noqa: E402
+    CUT_RANGES,
+    HARD_CASES,
+    draw_hard_view,
+    gripper_geoms,
+    occlusion,
+    shaded,
+)
 from grasp_sim.render import FrameRenderer, object_masks  # noqa: E402
 from grasp_sim.world import World  # noqa: E402
 
@@ -95,6 +102,35 @@ def test_occluded_subject_touches_its_occluder_and_is_partly_hidden(world, rende
         hidden.append(occlusion(world, renderer, h.subject, h.occluder))
         assert np.array_equal(world.data.qpos, q_before)  # the occluder is put back exactly
     assert all(0.0 <= x <= 1.0 for x in hidden) and max(hidden) > 0.05, hidden
+
+
+def test_arm_shadow_lays_a_gripper_shadow_on_a_subject_in_view(world, renderer):
+    got = []
+    for s in SEEDS:
+        h = draw_hard_view(world, renderer, s, "arm_shadow")
+        assert h.view.scene.lights == world.draw(s, objects=list(h.view.scene.objects)).lights
+        world.apply(h.view.scene)
+        world.teleport_arm(h.view.arm_q)
+        cut = truncations(world, renderer, [h.subject], renderer.height)[h.subject]
+        dark = shaded(world, renderer, h.subject)
+        got.append((cut, dark))
+    assert all(c <= 0.25 for c, _ in got), got
+    assert sum(0.1 <= d <= 0.9 for _, d in got) >= len(got) - 1, got  # a patch, mostly
+
+
+def test_shaded_counts_only_the_key_lights_shadows(world, renderer):
+    h = draw_hard_view(world, renderer, 702, "arm_shadow")
+    world.apply(h.view.scene)
+    world.teleport_arm(h.view.arm_q)
+    assert shaded(world, renderer, h.subject) > 0.0
+    assert gripper_geoms(world)  # the casters exist for this gripper
+    key = int(world.model.light("key").id)
+    old = int(world.model.light_castshadow[key])
+    world.model.light_castshadow[key] = 0
+    try:  # with no shadow cast, nothing is darker than without shadows
+        assert shaded(world, renderer, h.subject) == 0.0
+    finally:
+        world.model.light_castshadow[key] = old
 
 
 @pytest.mark.parametrize("case", sorted(CUT_RANGES))
