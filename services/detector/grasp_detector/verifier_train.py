@@ -6,8 +6,9 @@ r"""Train the crop verifier (grasp_detector.verifier) on grasp_sim detection dat
 ``python -m grasp_detector.train ... --verifier-minutes M`` runs this after the detector.
 Training crops come from the sim's detection datasets: the known objects (jittered boxes,
 those the frame cuts more than ``TRUNCATION_TRAIN`` left out, since their class need not be
-visible), the unknown objects' boxes (``unknown_boxes``), badly placed boxes on objects and
-random boxes elsewhere (background). The learning rate follows the detector's schedule
+visible), the unknown objects' boxes (``unknown_boxes``), badly placed boxes on objects,
+boxes on cast shadows (``shadow_boxes``, where the dataset has them) and random boxes
+elsewhere (background). The learning rate follows the detector's schedule
 (engine.Schedule on wall-clock time: ``WARMUP_STEPS`` of warm-up, cosine down to
 ``FINAL_LR_FRACTION``), and a NaN or infinite loss stops the run before it reaches the
 weights (engine.check_finite), as in the detector's training.
@@ -69,8 +70,13 @@ def sample_image(
     n_background: int = 1,
     crop: int = CROP,
     context: float = CONTEXT,
+    shadows: np.ndarray | None = None,
 ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """Training crops, labels and box geometry of one image (boxes jittered like a detector's)."""
+    """Training crops, labels and box geometry of one image (boxes jittered like a detector's).
+
+    ``shadows``: boxes on cast shadows with no object (the dataset's ``shadow_boxes``); up to
+    two of them, lightly jittered, join as background where they overlap no object.
+    """
     size = rgb.shape[0]
     objects = np.concatenate([boxes, unknown]).reshape(-1, 4)
     out_boxes, out_labels = [], []
@@ -87,6 +93,12 @@ def sample_image(
         if iou(j[None], objects).max() < 0.3:
             out_boxes.append(j)
             out_labels.append(0)
+    if shadows is not None and len(shadows):  # no draw without them: old runs stay as they were
+        for b in shadows[rng.permutation(len(shadows))[:2]]:
+            j = jitter(b, rng, 0.05, 0.08)
+            if not len(objects) or iou(j[None], objects).max() < 0.3:
+                out_boxes.append(j)
+                out_labels.append(0)
     tries = 0
     while sum(1 for x in out_labels if x == 0) < n_background and tries < 20:
         tries += 1
@@ -135,9 +147,10 @@ def build_epoch(
     for i in range(len(data)):
         unknown = data.hard[i] if data.hard else np.zeros((0, 4), np.float32)
         trunc = data.truncation[i] if data.truncation else np.zeros(len(data.boxes[i]))
+        shadows = np.array(data.records[i].get("shadow_boxes", []), np.float32).reshape(-1, 4)
         c, lab, g = sample_image(
             data.images[i], data.boxes[i], data.labels[i], trunc, unknown, rng,
-            crop=crop, context=context,
+            crop=crop, context=context, shadows=shadows,
         )  # fmt: skip
         crops.append(c)
         labels.append(lab)

@@ -24,7 +24,7 @@ from tqdm import tqdm
 
 from grasp_robotics.crops import binarize, image_angle_deg, square_crop
 from grasp_robotics.kinematics import Scara
-from grasp_sim.hard import HARD_CASES, HardView, draw_hard_view, occlusion
+from grasp_sim.hard import HARD_CASES, HardView, draw_hard_view, occlusion, shadow_boxes
 from grasp_sim.render import FrameRenderer, mask_box, object_masks
 from grasp_sim.views import (  # noqa: F401  (re-exported: the dataset's documented names)
     DEFAULT_MAX_DISTRACTORS,
@@ -150,7 +150,9 @@ def make_detection(
 
     Each annotation also carries ``truncation`` (the fraction of the object outside the
     frame, see truncations()); each image record carries ``unknown_boxes``, the visible boxes
-    of its unknown distractor objects (hard negatives for training, false-positive bait).
+    of its unknown distractor objects (hard negatives for training, false-positive bait),
+    and ``shadow_boxes``, boxes on cast shadows where no object is (grasp_sim.hard.shadow_boxes:
+    the verifier's background bait, since the gripper's shadow was taken for objects).
     """
     if not 0 <= test <= n:
         raise ValueError(f"--test must be in 0..{n}, got {test}")
@@ -172,6 +174,8 @@ def make_detection(
         world.apply(view.scene)
         rgb, seg = render_view(world, renderer, view.arm_q)
         record, masks = _image_record(world, i, view, rgb, seg)
+        shadow_rng = np.random.default_rng([s, 1516])
+        record["shadow_boxes"] = shadow_boxes(world, renderer, rgb, seg, shadow_rng)
         cv2.imwrite(str(out / record["file_name"]), cv2.cvtColor(rgb, cv2.COLOR_RGB2BGR))
         imgs, anns = splits["test" if i >= n - test else "train"]
         imgs.append(record)

@@ -20,6 +20,7 @@ from grasp_sim.hard import (  # noqa: E402
     gripper_geoms,
     occlusion,
     shaded,
+    shadow_boxes,
 )
 from grasp_sim.render import FrameRenderer, object_masks  # noqa: E402
 from grasp_sim.world import World  # noqa: E402
@@ -133,6 +134,32 @@ def test_shaded_counts_only_the_key_lights_shadows(world, renderer):
         world.model.light_castshadow[key] = old
 
 
+def test_shadow_boxes_lie_on_shadows_beside_the_objects(world, renderer):
+    found = 0
+    for s in SEEDS:
+        h = draw_hard_view(world, renderer, s, "arm_shadow")
+        world.apply(h.view.scene)
+        rgb, seg = render_view(world, renderer, h.view.arm_q)
+        boxes = shadow_boxes(world, renderer, rgb, seg, np.random.default_rng(s))
+        on_object = np.zeros(seg.shape, bool)
+        for m in object_masks(world, seg).values():
+            on_object |= m
+        for x1, y1, x2, y2 in boxes:
+            assert 0 <= x1 < x2 <= 224 and 0 <= y1 < y2 <= 224
+            patch = on_object[int(y1) : int(y2), int(x1) : int(x2)]
+            assert patch.mean() < 0.7  # a shadow beside an object, not the object
+        found += len(boxes)
+        key = int(world.model.light("key").id)
+        old = int(world.model.light_castshadow[key])
+        world.model.light_castshadow[key] = 0
+        try:  # no cast shadow, no shadow box
+            flat, _ = render_view(world, renderer, h.view.arm_q)
+            assert shadow_boxes(world, renderer, flat, seg, np.random.default_rng(s)) == []
+        finally:
+            world.model.light_castshadow[key] = old
+    assert found >= len(SEEDS)  # the gripper's shadow is in these views
+
+
 @pytest.mark.parametrize("case", sorted(CUT_RANGES))
 def test_the_frame_cuts_the_subject_by_the_cases_share(world, renderer, case):
     lo, hi = CUT_RANGES[case]
@@ -151,6 +178,7 @@ def test_a_hard_dataset_marks_each_images_case_and_subject(tmp_path):
     coco = json.loads((tmp_path / "test.json").read_text())
     for im in coco["images"]:
         assert im["hard_case"] in HARD_CASES and im["subject"]
+        assert all(len(b) == 4 for b in im["shadow_boxes"])
         subj = [a for a in coco["annotations"] if a["image_id"] == im["id"] and a.get("subject")]
         assert len(subj) == int(im["subject_annotated"])
         if subj and im["hard_case"] == "occluded":
