@@ -86,6 +86,11 @@ def get_args_parser() -> argparse.ArgumentParser:
     p.add_argument("--resume", type=Path, default=None, help="continue from a last.pt")
     p.add_argument("--limit", type=int, default=None, help="train on the first N images (smoke)")
     p.add_argument(
+        "--shadow-negatives",
+        action="store_true",
+        help="also train the datasets' shadow_boxes (bare cast shadows) as background RoIs",
+    )
+    p.add_argument(
         "--verifier-minutes",
         type=float,
         default=0.0,
@@ -161,6 +166,21 @@ class Run:
     t0: float = 0.0
 
 
+def with_shadow_negatives(data: DetectionSet) -> list[np.ndarray]:
+    """Each image's hard negatives with its ``shadow_boxes`` added (boxes on bare shadows).
+
+    A detector trained on the gripper's shadow lying on objects took that shadow on the bare
+    table for an object (model card, fourth round); these RoIs teach it the bare shadow is
+    background. Like the unknown objects' boxes, one overlapping a real object adds nothing
+    (model.DetectorRoIHeads).
+    """
+    hard = data.hard or [np.zeros((0, 4), np.float32) for _ in data.images]
+    return [
+        np.concatenate([h, np.array(r.get("shadow_boxes", []), np.float32).reshape(-1, 4)])
+        for h, r in zip(hard, data.records, strict=True)
+    ]
+
+
 def load_data(args: argparse.Namespace, roots: list[Path]) -> tuple[DetectionSet, DetectionSet]:
     """The train splits of ``roots`` as one set, and the validation set.
 
@@ -173,6 +193,8 @@ def load_data(args: argparse.Namespace, roots: list[Path]) -> tuple[DetectionSet
         for name in ("images", "boxes", "labels", "image_ids", "records"):
             setattr(train, name, getattr(train, name)[: args.limit])
         train.hard = train.hard[: args.limit] if train.hard else None
+    if getattr(args, "shadow_negatives", False):
+        train.hard = with_shadow_negatives(train)
     log.info(
         "train %d images from %s, validation %d images (loaded in %.0f s)",
         len(train),

@@ -70,12 +70,13 @@ def sample_image(
     n_background: int = 1,
     crop: int = CROP,
     context: float = CONTEXT,
-    shadows: np.ndarray | None = None,
+    bait: np.ndarray | None = None,
 ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """Training crops, labels and box geometry of one image (boxes jittered like a detector's).
 
-    ``shadows``: boxes on cast shadows with no object (the dataset's ``shadow_boxes``); up to
-    two of them, lightly jittered, join as background where they overlap no object.
+    ``bait``: boxes known to hold no object (the dataset's ``shadow_boxes``, on cast
+    shadows); up to two of them, lightly jittered, join as background where they overlap no
+    object.
     """
     size = rgb.shape[0]
     objects = np.concatenate([boxes, unknown]).reshape(-1, 4)
@@ -93,8 +94,8 @@ def sample_image(
         if iou(j[None], objects).max() < 0.3:
             out_boxes.append(j)
             out_labels.append(0)
-    if shadows is not None and len(shadows):  # no draw without them: old runs stay as they were
-        for b in shadows[rng.permutation(len(shadows))[:2]]:
+    if bait is not None and len(bait):  # no draw without them: old runs stay as they were
+        for b in bait[rng.permutation(len(bait))[:2]]:
             j = jitter(b, rng, 0.05, 0.08)
             if not len(objects) or iou(j[None], objects).max() < 0.3:
                 out_boxes.append(j)
@@ -147,10 +148,10 @@ def build_epoch(
     for i in range(len(data)):
         unknown = data.hard[i] if data.hard else np.zeros((0, 4), np.float32)
         trunc = data.truncation[i] if data.truncation else np.zeros(len(data.boxes[i]))
-        shadows = np.array(data.records[i].get("shadow_boxes", []), np.float32).reshape(-1, 4)
+        bait = data.records[i].get("shadow_boxes", [])
         c, lab, g = sample_image(
             data.images[i], data.boxes[i], data.labels[i], trunc, unknown, rng,
-            crop=crop, context=context, shadows=shadows,
+            crop=crop, context=context, bait=np.array(bait, np.float32).reshape(-1, 4),
         )  # fmt: skip
         crops.append(c)
         labels.append(lab)

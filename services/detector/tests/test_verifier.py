@@ -42,11 +42,11 @@ def test_shadow_boxes_join_as_background_and_change_nothing_without_them():
     boxes = np.array([[50, 50, 80, 80]], np.float32)
     args = (img, boxes, np.array([1]), np.array([0.0]), np.zeros((0, 4), np.float32))
     plain = sample_image(*args, np.random.default_rng(3))
-    none = sample_image(*args, np.random.default_rng(3), shadows=np.zeros((0, 4), np.float32))
+    none = sample_image(*args, np.random.default_rng(3), bait=np.zeros((0, 4), np.float32))
     for a, b in zip(plain, none, strict=True):  # old datasets sample exactly as before
         np.testing.assert_array_equal(a, b)
     shadow = np.array([[150, 150, 190, 180], [55, 55, 85, 85]], np.float32)  # 2nd: on the object
-    _, labels, geom = sample_image(*args, np.random.default_rng(3), shadows=shadow)
+    _, labels, geom = sample_image(*args, np.random.default_rng(3), bait=shadow)
     centre = np.array([170, 165]) / 112 - 1  # box_geometry's units: half frames from the middle
     near = np.linalg.norm(geom[:, :2] - centre, axis=1) < 0.1
     assert near.sum() == 1 and labels[near][0] == 0  # the free shadow is a background crop
