@@ -24,8 +24,9 @@ from tqdm import tqdm
 
 from grasp_robotics.crops import binarize, image_angle_deg, square_crop
 from grasp_robotics.kinematics import Scara
-from grasp_sim.hard import HARD_CASES, HardView, draw_hard_view, occlusion, shadow_boxes
+from grasp_sim.hard import HARD_CASES, HardView, draw_hard_view, occlusion
 from grasp_sim.render import FrameRenderer, mask_box, object_masks
+from grasp_sim.shadows import shadow_boxes
 from grasp_sim.views import (  # noqa: F401  (re-exported: the dataset's documented names)
     DEFAULT_MAX_DISTRACTORS,
     WIDE_ZOOM,
@@ -151,7 +152,7 @@ def make_detection(
     Each annotation also carries ``truncation`` (the fraction of the object outside the
     frame, see truncations()); each image record carries ``unknown_boxes``, the visible boxes
     of its unknown distractor objects (hard negatives for training, false-positive bait),
-    and ``shadow_boxes``, boxes on cast shadows where no object is (grasp_sim.hard.shadow_boxes:
+    and ``shadow_boxes``, boxes on cast shadows where no object is (grasp_sim.shadows.shadow_boxes:
     the verifier's background bait, since the gripper's shadow was taken for objects).
     """
     if not 0 <= test <= n:

@@ -17,12 +17,10 @@ from grasp_sim.hard import (  # noqa: E402
     CUT_RANGES,
     HARD_CASES,
     draw_hard_view,
-    gripper_geoms,
     occlusion,
-    shaded,
-    shadow_boxes,
 )
 from grasp_sim.render import FrameRenderer, object_masks  # noqa: E402
+from grasp_sim.shadows import gripper_geoms, shaded, shadow_boxes  # noqa: E402
 from grasp_sim.world import World  # noqa: E402
 
 SEEDS = range(700, 706)
