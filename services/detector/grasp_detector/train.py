@@ -91,6 +91,12 @@ def get_args_parser() -> argparse.ArgumentParser:
         help="also train the datasets' shadow_boxes (bare cast shadows) as background RoIs",
     )
     p.add_argument(
+        "--false-negatives",
+        action="store_true",
+        help="also train the datasets' false_boxes (a pair's mined false positives, "
+        "grasp_detector.mine) as background RoIs",
+    )
+    p.add_argument(
         "--verifier-minutes",
         type=float,
         default=0.0,
@@ -166,17 +172,20 @@ class Run:
     t0: float = 0.0
 
 
-def with_shadow_negatives(data: DetectionSet) -> list[np.ndarray]:
-    """Each image's hard negatives with its ``shadow_boxes`` added (boxes on bare shadows).
+def with_record_negatives(
+    data: DetectionSet, fields: tuple[str, ...] = ("shadow_boxes",)
+) -> list[np.ndarray]:
+    """Each image's hard negatives with the boxes of its records' ``fields`` added.
 
-    A detector trained on the gripper's shadow lying on objects took that shadow on the bare
-    table for an object (model card, fourth round); these RoIs teach it the bare shadow is
-    background. Like the unknown objects' boxes, one overlapping a real object adds nothing
-    (model.DetectorRoIHeads).
+    ``shadow_boxes`` lie on bare shadows: a detector trained on the gripper's shadow lying on
+    objects took that shadow on the bare table for an object (model card, fourth round).
+    ``false_boxes`` are a pair's own false positives on scenes it had not seen
+    (grasp_detector.mine). Like the unknown objects' boxes, one overlapping a real object adds
+    nothing (model.DetectorRoIHeads).
     """
     hard = data.hard or [np.zeros((0, 4), np.float32) for _ in data.images]
     return [
-        np.concatenate([h, np.array(r.get("shadow_boxes", []), np.float32).reshape(-1, 4)])
+        np.concatenate([h, *(np.array(r.get(f, []), np.float32).reshape(-1, 4) for f in fields)])
         for h, r in zip(hard, data.records, strict=True)
     ]
 
@@ -193,8 +202,13 @@ def load_data(args: argparse.Namespace, roots: list[Path]) -> tuple[DetectionSet
         for name in ("images", "boxes", "labels", "image_ids", "records"):
             setattr(train, name, getattr(train, name)[: args.limit])
         train.hard = train.hard[: args.limit] if train.hard else None
-    if getattr(args, "shadow_negatives", False):
-        train.hard = with_shadow_negatives(train)
+    fields = tuple(
+        f
+        for f, flag in (("shadow_boxes", "shadow_negatives"), ("false_boxes", "false_negatives"))
+        if getattr(args, flag, False)
+    )
+    if fields:
+        train.hard = with_record_negatives(train, fields)
     log.info(
         "train %d images from %s, validation %d images (loaded in %.0f s)",
         len(train),

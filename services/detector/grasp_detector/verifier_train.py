@@ -7,8 +7,8 @@ r"""Train the crop verifier (grasp_detector.verifier) on grasp_sim detection dat
 Training crops come from the sim's detection datasets: the known objects (jittered boxes,
 those the frame cuts more than ``TRUNCATION_TRAIN`` left out, since their class need not be
 visible), the unknown objects' boxes (``unknown_boxes``), badly placed boxes on objects,
-boxes on cast shadows (``shadow_boxes``, where the dataset has them) and random boxes
-elsewhere (background). The learning rate follows the detector's schedule
+boxes on cast shadows (``shadow_boxes``, where the dataset has them), a pair's mined false
+positives (``false_boxes``, grasp_detector.mine) and random boxes elsewhere (background). The learning rate follows the detector's schedule
 (engine.Schedule on wall-clock time: ``WARMUP_STEPS`` of warm-up, cosine down to
 ``FINAL_LR_FRACTION``), and a NaN or infinite loss stops the run before it reaches the
 weights (engine.check_finite), as in the detector's training.
@@ -57,6 +57,7 @@ log = logging.getLogger("grasp-detector.verifier")
 TRUNCATION_TRAIN = 0.8  # known objects cut more than this by the frame are not trained on
 # (issue 15: objects a quarter in view must be labelled; a little beyond, so those near 0.75 are)
 WARMUP_STEPS = 100
+MINED_REPEATS = 3  # crops per mined false positive and epoch (sample_image)
 FINAL_LR_FRACTION = 0.02  # of the peak learning rate, at the end of the budget
 
 
@@ -71,12 +72,15 @@ def sample_image(
     crop: int = CROP,
     context: float = CONTEXT,
     bait: np.ndarray | None = None,
+    mined: np.ndarray | None = None,
 ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """Training crops, labels and box geometry of one image (boxes jittered like a detector's).
 
     ``bait``: boxes known to hold no object (the dataset's ``shadow_boxes``, on cast
     shadows); up to two of them, lightly jittered, join as background where they overlap no
-    object.
+    object. ``mined``: a pair's own false positives (the dataset's ``false_boxes``,
+    grasp_detector.mine); each joins ``MINED_REPEATS`` times, differently jittered, as they
+    are rare (about one image in 35) and are the mistakes that matter.
     """
     size = rgb.shape[0]
     objects = np.concatenate([boxes, unknown]).reshape(-1, 4)
@@ -96,6 +100,12 @@ def sample_image(
             out_labels.append(0)
     if bait is not None and len(bait):  # no draw without them: old runs stay as they were
         for b in bait[rng.permutation(len(bait))[:2]]:
+            j = jitter(b, rng, 0.05, 0.08)
+            if not len(objects) or iou(j[None], objects).max() < 0.3:
+                out_boxes.append(j)
+                out_labels.append(0)
+    if mined is not None and len(mined):
+        for b in np.repeat(mined, MINED_REPEATS, axis=0):
             j = jitter(b, rng, 0.05, 0.08)
             if not len(objects) or iou(j[None], objects).max() < 0.3:
                 out_boxes.append(j)
@@ -149,9 +159,11 @@ def build_epoch(
         unknown = data.hard[i] if data.hard else np.zeros((0, 4), np.float32)
         trunc = data.truncation[i] if data.truncation else np.zeros(len(data.boxes[i]))
         bait = data.records[i].get("shadow_boxes", [])
+        mined = data.records[i].get("false_boxes", [])
         c, lab, g = sample_image(
             data.images[i], data.boxes[i], data.labels[i], trunc, unknown, rng,
             crop=crop, context=context, bait=np.array(bait, np.float32).reshape(-1, 4),
+            mined=np.array(mined, np.float32).reshape(-1, 4),
         )  # fmt: skip
         crops.append(c)
         labels.append(lab)

@@ -49,13 +49,13 @@ def test_shadow_negatives_join_the_detectors_hard_negatives(tmp_path):
     import numpy as np
 
     from grasp_detector.engine import load_split
-    from grasp_detector.train import with_shadow_negatives
+    from grasp_detector.train import with_record_negatives
     from grasp_sim.dataset import make_detection
 
     make_detection(6, 0, seed=41, out=tmp_path, progress=False, hard_p=1.0,
                    hard_cases=("arm_shadow",))  # fmt: skip
     data = load_split(tmp_path, "train")
-    hard = with_shadow_negatives(data)
+    hard = with_record_negatives(data)
     shadows = [len(r["shadow_boxes"]) for r in data.records]
     assert sum(shadows) > 0  # the gripper's shadow is in these views
     for h, u, n, r in zip(hard, data.hard, shadows, data.records, strict=True):

@@ -52,6 +52,25 @@ def test_shadow_boxes_join_as_background_and_change_nothing_without_them():
     assert near.sum() == 1 and labels[near][0] == 0  # the free shadow is a background crop
 
 
+def test_mined_false_boxes_join_an_epoch_as_background():
+    from grasp_detector.verifier_train import MINED_REPEATS, build_epoch
+
+    img = np.zeros((224, 224, 3), np.uint8)
+    rec = {"false_boxes": [[150.0, 150.0, 190.0, 180.0]]}
+    data = DetectionSet(
+        [img], [np.array([[50, 50, 80, 80]], np.float32)], [np.array([1])], [0], [rec], {},
+        Path("."), [np.zeros((0, 4), np.float32)], [np.zeros(1, np.float32)],
+    )  # fmt: skip
+    _, labels, geom = build_epoch(data, np.random.default_rng(0))
+    near = np.linalg.norm(geom[:, :2] - (np.array([170, 165]) / 112 - 1), axis=1) < 0.1
+    assert near.sum() == MINED_REPEATS and (labels[near] == 0).all()  # each, jittered
+    rec.clear()  # without the field, no crop lands there
+    _, _, geom = build_epoch(data, np.random.default_rng(0))
+    assert (
+        np.linalg.norm(geom[:, :2] - (np.array([170, 165]) / 112 - 1), axis=1) < 0.02
+    ).sum() == 0
+
+
 def test_checkpoint_round_trip_and_bad_files(tmp_path):
     net = VerifierNet((8, 16, 16))
     path = tmp_path / "v.pt"

@@ -1,0 +1,150 @@
+r"""Mine a detector pair's false positives on sim datasets it was not trained on.
+
+    python -m grasp_detector.mine --data data/d45 --data data/d47 \
+        --weights out/detector/v6/export/detector.pt --verifier out/detector/v6/export/verifier.pt
+
+Why: boxes drawn by rule (random boxes, ``shadow_boxes`` on bare cast shadows) did not teach
+the verifier what the detector actually takes for an object on the bare table: the
+``--shadow-negatives`` pair still called 9 of 200 distractor images' gripper shadows and
+table patches objects (model card, fourth round), and mining its own training images found
+only 73 such boxes in 6,000 (it had learnt them). On fresh scenes it makes them.
+
+Each image of the datasets' train (and test) split gets ``false_boxes``: the boxes, after the
+pair's flips, that overlap no object (IoU < ``MAX_IOU`` with every known and unknown box,
+however cut) and that either the Faster R-CNN alone or the pair scored at least
+``--min-score``. The verifier trains on them as background (verifier_train.sample_image's
+``bait``) and ``train --false-negatives`` adds them to the Faster R-CNN's hard negatives. The
+JSON files are rewritten in place; ``info.false_boxes`` names the pair that mined them.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import logging
+from pathlib import Path
+
+import numpy as np
+from tqdm import tqdm
+
+from grasp_detector.boxes import iou
+
+log = logging.getLogger("grasp-detector.mine")
+
+MAX_IOU = 0.3  # a mined box overlaps every object less than this (as the verifier's background)
+MERGE_IOU = 0.6  # mined boxes of one image overlapping more than this are one box
+
+
+def _object_boxes(record: dict, anns: list[dict]) -> np.ndarray:
+    """Every object of an image, known (however cut) and unknown, as (N, 4) x1y1x2y2."""
+    known = np.array([a["bbox"] for a in anns], np.float32).reshape(-1, 4)
+    known[:, 2:] += known[:, :2]
+    unknown = np.array(record.get("unknown_boxes", []), np.float32).reshape(-1, 4)
+    return np.concatenate([known, unknown])
+
+
+def false_boxes(
+    raw: dict[str, np.ndarray], pair: dict[str, np.ndarray], objects: np.ndarray, min_score: float
+) -> np.ndarray:
+    """Boxes of one image that no object is under and that either output scored >= min_score.
+
+    ``raw``: the Faster R-CNN's own detections; ``pair``: after the verifier's rescoring.
+    Overlapping ones (IoU > MERGE_IOU) are kept once, the highest-scored first.
+    """
+    cand, scores = [], []
+    for out in (raw, pair):
+        keep = np.asarray(out["scores"]) >= min_score
+        cand.append(np.asarray(out["boxes"], np.float32).reshape(-1, 4)[keep])
+        scores.append(np.asarray(out["scores"], np.float32)[keep])
+    boxes, s = np.concatenate(cand), np.concatenate(scores)
+    if len(boxes) and len(objects):
+        free = iou(boxes, objects).max(1) < MAX_IOU
+        boxes, s = boxes[free], s[free]
+    kept: list[np.ndarray] = []
+    for i in np.argsort(-s):
+        if not kept or iou(boxes[i][None], np.array(kept)).max() <= MERGE_IOU:
+            kept.append(boxes[i])
+    return np.array(kept, np.float32).reshape(-1, 4)
+
+
+class Miner:
+    """The pair's raw and rescored outputs from one pass of the Faster R-CNN (with flips)."""
+
+    def __init__(self, weights: str | Path, verifier: str | Path) -> None:
+        from grasp_detector.detect import FasterRCNNDetector
+
+        self.det = FasterRCNNDetector(weights, verifier=verifier, tta="flips")
+        self.model_id = self.det.model_id
+
+    def outputs(self, rgb: np.ndarray) -> tuple[dict, dict]:
+        """(Faster R-CNN alone after per-class NMS, the pair) for one RGB frame."""
+        import torch
+
+        from grasp_detector.detect import class_nms, flipped_views, merge_flipped
+        from grasp_detector.presets import eval_preset
+
+        d = self.det
+        xs = [eval_preset(v, d.config.min_size) for v in flipped_views(rgb)]
+        with torch.inference_mode():
+            outs = [{k: v.numpy() for k, v in o.items()} for o in d.model(xs)]
+            merged = merge_flipped(outs, rgb.shape[1], rgb.shape[0])
+            return class_nms(merged), d._rescore(rgb, merged, d.verifier)
+
+
+def mine(root: Path, miner: Miner, min_score: float, progress: bool = True) -> dict:
+    """Write ``false_boxes`` into every record of ``root``'s splits; a summary."""
+    import cv2
+
+    summary = {"data": str(root), "images": 0, "false_boxes": 0, "images_with_any": 0}
+    for split in ("train", "test"):
+        path = root / f"{split}.json"
+        if not path.is_file():
+            continue
+        coco = json.loads(path.read_text())
+        anns: dict[int, list[dict]] = {im["id"]: [] for im in coco["images"]}
+        for a in coco["annotations"]:
+            anns[a["image_id"]].append(a)
+        for im in tqdm(coco["images"], desc=f"{root.name}/{split}", disable=not progress):
+            bgr = cv2.imread(str(root / im["file_name"]), cv2.IMREAD_COLOR)
+            if bgr is None:
+                raise FileNotFoundError(f"cannot read {root / im['file_name']}")
+            raw, pair = miner.outputs(cv2.cvtColor(bgr, cv2.COLOR_BGR2RGB))
+            found = false_boxes(raw, pair, _object_boxes(im, anns[im["id"]]), min_score)
+            im["false_boxes"] = [[round(float(v), 1) for v in b] for b in found]
+            summary["images"] += 1
+            summary["false_boxes"] += len(found)
+            summary["images_with_any"] += bool(len(found))
+        coco.setdefault("info", {})["false_boxes"] = {"by": miner.model_id, "min_score": min_score}
+        path.write_text(json.dumps(coco))
+    return summary
+
+
+def main(argv: list[str] | None = None) -> int:
+    """CLI: mine every --data dataset in place; print one JSON summary per dataset."""
+    p = argparse.ArgumentParser(
+        prog="python -m grasp_detector.mine", description=__doc__.split("\n\n")[1]
+    )
+    p.add_argument("--data", type=Path, action="append", required=True)
+    p.add_argument("--weights", type=Path, required=True, help="the Faster R-CNN checkpoint")
+    p.add_argument("--verifier", type=Path, required=True, help="its verifier checkpoint")
+    p.add_argument("--min-score", type=float, default=0.3)
+    p.add_argument("--threads", type=int, default=2)
+    p.add_argument("--no-progress", action="store_true")
+    args = p.parse_args(argv)
+    logging.basicConfig(level="INFO")
+    import torch
+
+    torch.set_num_threads(args.threads)
+    if not 0.0 < args.min_score <= 1.0:
+        p.error("--min-score must be in (0, 1]")
+    for d in args.data:
+        if not (d / "train.json").is_file() and not (d / "test.json").is_file():
+            p.error(f"{d}: no train.json or test.json (make it with python -m grasp_sim.dataset)")
+    miner = Miner(args.weights, args.verifier)
+    for d in args.data:
+        print(json.dumps(mine(d, miner, args.min_score, not args.no_progress)), flush=True)
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())

@@ -1,0 +1,59 @@
+"""Mining a pair's false positives: what counts as one, and the records it writes."""
+
+import json
+
+import numpy as np
+import pytest
+
+from grasp_detector.boxes import iou
+from grasp_detector.mine import MAX_IOU, false_boxes, main
+
+
+def _out(boxes, scores):
+    return {"boxes": np.array(boxes, np.float32).reshape(-1, 4), "scores": np.array(scores)}
+
+
+def test_false_boxes_keep_free_confident_boxes_once():
+    objects = np.array([[50, 50, 90, 90]], np.float32)
+    raw = _out([[50, 50, 90, 90], [120, 120, 150, 150], [10, 10, 30, 30]], [0.9, 0.6, 0.2])
+    pair = _out([[121, 121, 150, 151], [160, 10, 200, 40], [52, 50, 90, 92]], [0.8, 0.35, 0.7])
+    got = false_boxes(raw, pair, objects, min_score=0.3)
+    # the object is no false positive; the two near-equal boxes are one; 0.2 is too low
+    assert len(got) == 2
+    assert (
+        iou(got, np.array([[121, 121, 150, 151], [160, 10, 200, 40]], np.float32)).max(1).min()
+        > 0.9
+    )
+    assert false_boxes(raw, pair, objects, min_score=0.95).shape == (0, 4)
+
+
+def test_mine_writes_false_boxes_clear_of_every_object(tmp_path, capsys):
+    from grasp_detector.model import DEFAULT_WEIGHTS
+    from grasp_detector.verifier import DEFAULT_VERIFIER
+    from grasp_sim.dataset import make_detection
+
+    make_detection(8, 2, seed=45, out=tmp_path, distractor_p=1.0, progress=False)
+    rc = main(["--data", str(tmp_path), "--weights", str(DEFAULT_WEIGHTS), "--verifier",
+               str(DEFAULT_VERIFIER), "--min-score", "0.05", "--threads", "1", "--no-progress"])  # fmt: skip
+    assert rc == 0
+    summary = json.loads(capsys.readouterr().out.strip())
+    assert summary["images"] == 8
+    n = 0
+    for split in ("train", "test"):
+        coco = json.loads((tmp_path / f"{split}.json").read_text())
+        assert coco["info"]["false_boxes"]["by"].endswith("+flips")
+        for im in coco["images"]:
+            fb = np.array(im["false_boxes"], np.float32).reshape(-1, 4)
+            n += len(fb)
+            objs = [a["bbox"] for a in coco["annotations"] if a["image_id"] == im["id"]]
+            objs = np.array(objs, np.float32).reshape(-1, 4)
+            objs[:, 2:] += objs[:, :2]
+            objs = np.concatenate([objs, np.array(im["unknown_boxes"], np.float32).reshape(-1, 4)])
+            if len(fb) and len(objs):
+                assert iou(fb, objs).max() < MAX_IOU
+    assert n == summary["false_boxes"] > 0  # at 0.05 the Faster R-CNN alone leaves some
+
+
+def test_mine_refuses_a_folder_without_a_dataset(tmp_path):
+    with pytest.raises(SystemExit):
+        main(["--data", str(tmp_path), "--weights", "w.pt", "--verifier", "v.pt"])
