@@ -1,4 +1,4 @@
-r"""Mine a detector pair's false positives on sim datasets it was not trained on.
+r"""Mine a detector pair's mistakes on sim datasets it was not trained on.
 
     python -m grasp_detector.mine --data data/d45 --data data/d47 \
         --weights out/detector/v6/export/detector.pt --verifier out/detector/v6/export/verifier.pt
@@ -15,6 +15,12 @@ however cut) and that either the Faster R-CNN alone or the pair scored at least
 ``--min-score``. The verifier trains on them as background (verifier_train.sample_image's
 ``bait``) and ``train --false-negatives`` adds them to the Faster R-CNN's hard negatives. The
 JSON files are rewritten in place; ``info.false_boxes`` names the pair that mined them.
+
+The other way round, each image also gets ``missed_boxes`` (``[x1, y1, x2, y2, label]``): its
+known objects at most ``MISS_TRUNCATION`` cut by the frame that the pair did not find with
+their label (IoU >= 0.5, score >= ``MISS_SCORE``), most of them a cylinder seen from above that
+the verifier took for the unknown disc, pale on a pale table or half in a shadow (fifth
+round). The verifier trains on each several times (verifier_train.MINED_REPEATS).
 """
 
 from __future__ import annotations
@@ -33,6 +39,8 @@ log = logging.getLogger("grasp-detector.mine")
 
 MAX_IOU = 0.3  # a mined box overlaps every object less than this (as the verifier's background)
 MERGE_IOU = 0.6  # mined boxes of one image overlapping more than this are one box
+MISS_TRUNCATION = 0.75  # objects cut more than this need not be found (issue 15's bar)
+MISS_SCORE = 0.5  # the served score threshold (detect.DEFAULT_SCORE_THRESHOLD)
 
 
 def _object_boxes(record: dict, anns: list[dict]) -> np.ndarray:
@@ -67,6 +75,22 @@ def false_boxes(
     return np.array(kept, np.float32).reshape(-1, 4)
 
 
+def missed_boxes(pair: dict[str, np.ndarray], anns: list[dict]) -> list[list[float]]:
+    """``[x1, y1, x2, y2, label]`` of the known objects the pair did not find with their label."""
+    boxes = np.asarray(pair["boxes"], np.float32).reshape(-1, 4)
+    ok = np.asarray(pair["scores"]) >= MISS_SCORE
+    out = []
+    for a in anns:
+        if a.get("truncation", 0.0) > MISS_TRUNCATION:
+            continue
+        g = np.array(a["bbox"], np.float32)
+        g[2:] += g[:2]
+        same = ok & (np.asarray(pair["labels"]) == a["category_id"])
+        if not same.any() or iou(g[None], boxes[same]).max() < 0.5:
+            out.append([*(round(float(v), 1) for v in g), int(a["category_id"])])
+    return out
+
+
 class Miner:
     """The pair's raw and rescored outputs from one pass of the Faster R-CNN (with flips)."""
 
@@ -96,6 +120,7 @@ def mine(root: Path, miner: Miner, min_score: float, progress: bool = True) -> d
     import cv2
 
     summary = {"data": str(root), "images": 0, "false_boxes": 0, "images_with_any": 0}
+    summary["missed_boxes"] = 0
     for split in ("train", "test"):
         path = root / f"{split}.json"
         if not path.is_file():
@@ -111,6 +136,8 @@ def mine(root: Path, miner: Miner, min_score: float, progress: bool = True) -> d
             raw, pair = miner.outputs(cv2.cvtColor(bgr, cv2.COLOR_BGR2RGB))
             found = false_boxes(raw, pair, _object_boxes(im, anns[im["id"]]), min_score)
             im["false_boxes"] = [[round(float(v), 1) for v in b] for b in found]
+            im["missed_boxes"] = missed_boxes(pair, anns[im["id"]])
+            summary["missed_boxes"] += len(im["missed_boxes"])
             summary["images"] += 1
             summary["false_boxes"] += len(found)
             summary["images_with_any"] += bool(len(found))

@@ -73,6 +73,7 @@ def sample_image(
     context: float = CONTEXT,
     bait: np.ndarray | None = None,
     mined: np.ndarray | None = None,
+    missed: np.ndarray | None = None,
 ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """Training crops, labels and box geometry of one image (boxes jittered like a detector's).
 
@@ -80,7 +81,9 @@ def sample_image(
     shadows); up to two of them, lightly jittered, join as background where they overlap no
     object. ``mined``: a pair's own false positives (the dataset's ``false_boxes``,
     grasp_detector.mine); each joins ``MINED_REPEATS`` times, differently jittered, as they
-    are rare (about one image in 35) and are the mistakes that matter.
+    are rare (about one image in 35) and are the mistakes that matter. ``missed``: the
+    objects that pair did not find (``missed_boxes``, ``[x1, y1, x2, y2, label]``), each
+    ``MINED_REPEATS`` more times as its class.
     """
     size = rgb.shape[0]
     objects = np.concatenate([boxes, unknown]).reshape(-1, 4)
@@ -110,6 +113,10 @@ def sample_image(
             if not len(objects) or iou(j[None], objects).max() < 0.3:
                 out_boxes.append(j)
                 out_labels.append(0)
+    if missed is not None and len(missed):
+        for b in np.repeat(missed, MINED_REPEATS, axis=0):
+            out_boxes.append(jitter(b[:4], rng, 0.05, 0.08))
+            out_labels.append(int(b[4]))
     tries = 0
     while sum(1 for x in out_labels if x == 0) < n_background and tries < 20:
         tries += 1
@@ -164,6 +171,7 @@ def build_epoch(
             data.images[i], data.boxes[i], data.labels[i], trunc, unknown, rng,
             crop=crop, context=context, bait=np.array(bait, np.float32).reshape(-1, 4),
             mined=np.array(mined, np.float32).reshape(-1, 4),
+            missed=np.array(data.records[i].get("missed_boxes", []), np.float32).reshape(-1, 5),
         )  # fmt: skip
         crops.append(c)
         labels.append(lab)

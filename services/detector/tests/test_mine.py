@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 
 from grasp_detector.boxes import iou
-from grasp_detector.mine import MAX_IOU, false_boxes, main
+from grasp_detector.mine import MAX_IOU, false_boxes, main, missed_boxes
 
 
 def _out(boxes, scores):
@@ -27,6 +27,21 @@ def test_false_boxes_keep_free_confident_boxes_once():
     assert false_boxes(raw, pair, objects, min_score=0.95).shape == (0, 4)
 
 
+def test_missed_boxes_are_the_objects_not_found_with_their_label():
+    anns = [
+        {"bbox": [10, 10, 30, 30], "category_id": 1, "truncation": 0.0},  # found
+        {"bbox": [100, 100, 40, 40], "category_id": 2, "truncation": 0.1},  # found as a torus
+        {"bbox": [150, 10, 20, 20], "category_id": 3, "truncation": 0.2},  # found at 0.4
+        {"bbox": [0, 150, 10, 20], "category_id": 1, "truncation": 0.9},  # too cut to count
+    ]
+    pair = _out([[10, 10, 40, 40], [100, 100, 140, 140], [150, 10, 170, 30]], [0.9, 0.9, 0.4])
+    pair["labels"] = np.array([1, 3, 3])
+    assert missed_boxes(pair, anns) == [
+        [100.0, 100.0, 140.0, 140.0, 2],
+        [150.0, 10.0, 170.0, 30.0, 3],
+    ]
+
+
 def test_mine_writes_false_boxes_clear_of_every_object(tmp_path, capsys):
     from grasp_detector.model import DEFAULT_WEIGHTS
     from grasp_detector.verifier import DEFAULT_VERIFIER
@@ -43,6 +58,7 @@ def test_mine_writes_false_boxes_clear_of_every_object(tmp_path, capsys):
         coco = json.loads((tmp_path / f"{split}.json").read_text())
         assert coco["info"]["false_boxes"]["by"].endswith("+flips")
         for im in coco["images"]:
+            assert all(len(m) == 5 and m[4] in (1, 2, 3) for m in im["missed_boxes"])
             fb = np.array(im["false_boxes"], np.float32).reshape(-1, 4)
             n += len(fb)
             objs = [a["bbox"] for a in coco["annotations"] if a["image_id"] == im["id"]]

@@ -64,6 +64,10 @@ def test_mined_false_boxes_join_an_epoch_as_background():
     _, labels, geom = build_epoch(data, np.random.default_rng(0))
     near = np.linalg.norm(geom[:, :2] - (np.array([170, 165]) / 112 - 1), axis=1) < 0.1
     assert near.sum() == MINED_REPEATS and (labels[near] == 0).all()  # each, jittered
+    rec["missed_boxes"] = [[50.0, 50.0, 80.0, 80.0, 1]]  # the cylinder, missed: more crops
+    _, labels, geom = build_epoch(data, np.random.default_rng(0))
+    on = np.linalg.norm(geom[:, :2] - (np.array([65, 65]) / 112 - 1), axis=1) < 0.1
+    assert on.sum() == 1 + MINED_REPEATS and (labels[on] == 1).all()
     rec.clear()  # without the field, no crop lands there
     _, _, geom = build_epoch(data, np.random.default_rng(0))
     assert (
