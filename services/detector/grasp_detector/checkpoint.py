@@ -23,7 +23,7 @@ from torch import nn
 from torchvision.models.detection import FasterRCNN
 
 from grasp_detector.model import CLASSES, ModelConfig, build_model
-from grasp_detector.verifier import CROP, Verifier, VerifierNet
+from grasp_detector.verifier import CROP, Verifier, VerifierEnsemble, VerifierNet
 
 DETECTOR_FORMAT = "grasp-detector/1"
 VERIFIER_FORMAT = "grasp-verifier/1"
@@ -166,3 +166,15 @@ def load_verifier(path: str | Path) -> Verifier:
         raise CheckpointError(f"{path} does not match its own widths: {err}") from None
     net.eval()
     return Verifier(net, ck["model_id"], ck["meta"])
+
+
+def load_verifiers(paths: str | Path | tuple | list) -> Verifier | VerifierEnsemble:
+    """One verifier, or an ensemble of several (a sequence, or paths joined by commas)."""
+    if isinstance(paths, str) and "," in paths:
+        paths = [p for p in paths.split(",") if p.strip()]
+    if isinstance(paths, (str, Path)):
+        return load_verifier(paths)
+    members = tuple(load_verifier(Path(str(p).strip())) for p in paths)
+    if not members:
+        raise CheckpointError("no verifier checkpoint given")
+    return members[0] if len(members) == 1 else VerifierEnsemble(members)

@@ -54,7 +54,7 @@ class FasterRCNNDetector:
         self,
         weights: str | Path,
         score_threshold: float = DEFAULT_SCORE_THRESHOLD,
-        verifier: str | Path | None = None,
+        verifier: str | Path | tuple[Path, ...] | None = None,
         tta: str = DEFAULT_TTA,
     ) -> None:
         import torch
@@ -68,10 +68,10 @@ class FasterRCNNDetector:
         self.model = fuse_for_inference(loaded.model)
         self.verifier = None
         if verifier is not None:
-            from grasp_detector.checkpoint import load_verifier
+            from grasp_detector.checkpoint import load_verifiers
             from grasp_detector.verifier import rescore
 
-            self.verifier = load_verifier(verifier)
+            self.verifier = load_verifiers(verifier)
             self._rescore = rescore
         self._networks_id = (
             loaded.model_id
@@ -176,7 +176,7 @@ def make_detector(
     model: str,
     weights: str | Path | None = None,
     score_threshold: float = DEFAULT_SCORE_THRESHOLD,
-    verifier: str | Path | None = "default",
+    verifier: str | Path | tuple[Path, ...] | None = "default",
     tta: str = DEFAULT_TTA,
 ) -> Detector:
     """Build the detector ``model`` names ('faster-rcnn' or 'classic').
@@ -187,13 +187,13 @@ def make_detector(
     """
     if model == "faster-rcnn":
         from grasp_detector.model import DEFAULT_WEIGHTS
-        from grasp_detector.verifier import DEFAULT_VERIFIER
+        from grasp_detector.verifier import DEFAULT_VERIFIERS
 
         if str(verifier).lower() == "none":
             verifier = None
         elif verifier == "default":
             shipped = weights is None or Path(weights).resolve() == DEFAULT_WEIGHTS.resolve()
-            verifier = DEFAULT_VERIFIER if shipped else None
+            verifier = DEFAULT_VERIFIERS if shipped else None
         return FasterRCNNDetector(weights or DEFAULT_WEIGHTS, score_threshold, verifier, tta)
     if model == "classic":
         from grasp_detector.classic import ClassicDetector
@@ -207,8 +207,9 @@ def add_verifier_arg(p: argparse.ArgumentParser) -> None:
     p.add_argument(
         "--verifier",
         default="default",
-        help="crop verifier checkpoint; 'default' = the shipped one (with the shipped "
-        "detector weights), 'none' = the Faster R-CNN alone",
+        help="crop verifier checkpoint, or several joined by commas (their probabilities "
+        "averaged); 'default' = the shipped ones (with the shipped detector weights), "
+        "'none' = the Faster R-CNN alone",
     )
     p.add_argument(
         "--tta",

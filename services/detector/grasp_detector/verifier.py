@@ -16,7 +16,7 @@ grasp_detector.verifier_train.
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from typing import Any
 
 import cv2
@@ -36,6 +36,8 @@ UNKNOWN = len(LABELS) - 1
 GEOMETRY = 4  # box_geometry's features
 VIEWS = 4  # dihedral views a crop is averaged over at test time (detect's tta="flips")
 DEFAULT_VERIFIER = WEIGHTS_DIR / "verifier.pt"
+# the served verifiers (several are averaged: VerifierEnsemble); one within the 45-min budget
+DEFAULT_VERIFIERS = (DEFAULT_VERIFIER,)
 
 
 def crop_boxes(
@@ -199,8 +201,38 @@ class Verifier:
         return float(self.meta.get("context", CONTEXT))
 
 
+@dataclass
+class VerifierEnsemble:
+    """Several verifiers read every crop and their class probabilities are averaged.
+
+    Why: verifiers trained on different data and crops err on different boxes. On the
+    validation sets (issue 15, fifth round), behind the ``--shadow-negatives`` detector, the
+    shipped verifier with one trained on mined mistakes and a wider crop (context 1.8) left
+    4 hard-case misses and 11 false positives in 800 unknown-object images, where either
+    alone left 9 / 22 or 4 / 24. Not served by default: the three networks take 52.5 min to
+    train, over the 45-minute budget (the model card's fifth round).
+    """
+
+    members: tuple[Verifier, ...]
+    views: int = 1  # passed on to every member
+
+    @property
+    def model_id(self) -> str:
+        """The members' ids joined by '+', in order."""
+        return "+".join(m.model_id for m in self.members)
+
+    def probabilities(self, rgb: np.ndarray, boxes: np.ndarray) -> np.ndarray:
+        """(N, 5) class probabilities: the mean of the members' (each with its own crop)."""
+        return np.mean(
+            [replace(m, views=self.views).probabilities(rgb, boxes) for m in self.members], axis=0
+        )
+
+
 def rescore(
-    rgb: np.ndarray, out: dict[str, np.ndarray], verifier: Verifier, nms_iou: float = 0.5
+    rgb: np.ndarray,
+    out: dict[str, np.ndarray],
+    verifier: Verifier | VerifierEnsemble,
+    nms_iou: float = 0.5,
 ) -> dict[str, np.ndarray]:
     """Rescore a detector's raw output with the verifier; class-agnostic NMS.
 

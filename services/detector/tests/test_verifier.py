@@ -133,13 +133,50 @@ def test_rescore_keeps_the_detectors_class_and_merges_duplicates(tmp_path):
     assert len(empty["labels"]) == 0
 
 
-def test_shipped_verifier_is_small_and_documented():
-    from grasp_detector.model import WEIGHTS_DIR
+def _constant_verifier(path, logits):
+    net = VerifierNet((8, 16, 16))
+    with torch.no_grad():  # a net that always says the same: logits from the bias only
+        net.head[-1].weight.zero_()
+        net.head[-1].bias.copy_(torch.tensor(logits))
+    save_verifier(net, path, {"widths": [8, 16, 16]})
+    return path
 
-    assert DEFAULT_VERIFIER.stat().st_size < 20e6
-    v = load_verifier(DEFAULT_VERIFIER)
-    assert v.meta["train_minutes"] > 0 and v.meta["data"]
-    assert v.model_id in (WEIGHTS_DIR / "MODEL_CARD.md").read_text()
+
+def test_an_ensemble_averages_its_members_and_names_them(tmp_path):
+    from grasp_detector.checkpoint import load_verifiers
+    from grasp_detector.verifier import VerifierEnsemble
+
+    a = _constant_verifier(tmp_path / "a.pt", [0.0, 5.0, 0.0, 0.0, 0.0])  # cylinder
+    b = _constant_verifier(tmp_path / "b.pt", [0.0, 0.0, 0.0, 0.0, 5.0])  # unknown
+    assert not isinstance(load_verifiers(str(a)), VerifierEnsemble)
+    ens = load_verifiers(f"{a},{b}")
+    assert isinstance(ens, VerifierEnsemble) and len(ens.members) == 2
+    one = [load_verifier(a), load_verifier(b)]
+    assert ens.model_id == f"{one[0].model_id}+{one[1].model_id}"
+    img, box = np.zeros((224, 224, 3), np.uint8), np.array([[10, 10, 40, 40]], np.float32)
+    want = (one[0].probabilities(img, box) + one[1].probabilities(img, box)) / 2
+    np.testing.assert_allclose(ens.probabilities(img, box), want, atol=1e-6)
+    assert np.isclose(want[0, 1], want[0, 4])  # half cylinder, half unknown
+    with pytest.raises(CheckpointError, match="does not exist"):
+        load_verifiers(f"{a},{tmp_path / 'missing.pt'}")
+    from grasp_detector.detect import make_detector
+    from grasp_detector.model import DEFAULT_WEIGHTS
+
+    det = make_detector("faster-rcnn", DEFAULT_WEIGHTS, verifier=f"{a},{b}")  # as the CLI has it
+    assert det.model_id.endswith(f"+{ens.model_id}+flips") and det.verifier.views == 4
+    assert det.detect(img) == []  # half unknown everywhere: nothing reaches 0.5
+
+
+def test_shipped_verifiers_are_small_and_documented():
+    from grasp_detector.model import WEIGHTS_DIR
+    from grasp_detector.verifier import DEFAULT_VERIFIERS
+
+    assert DEFAULT_VERIFIER in DEFAULT_VERIFIERS
+    for path in DEFAULT_VERIFIERS:
+        assert path.stat().st_size < 20e6
+        v = load_verifier(path)
+        assert v.meta["train_minutes"] > 0 and v.meta["data"]
+        assert v.model_id in (WEIGHTS_DIR / "MODEL_CARD.md").read_text()
 
 
 def test_training_stops_at_a_non_finite_loss_before_the_step():
