@@ -106,15 +106,22 @@ class FasterRCNNDetector:
         twin._set_tta(tta)
         return twin
 
-    def raw(self, rgb: np.ndarray) -> dict[str, np.ndarray]:
-        """All of the model's detections (score >= its box_score_thresh) as numpy arrays."""
+    def network_output(self, rgb: np.ndarray) -> dict[str, np.ndarray]:
+        """The Faster R-CNN's raw boxes over its views, mapped back to the frame, unverified.
+
+        The caller holds the lock and inference mode (raw(), grasp_detector.mine).
+        """
         from grasp_detector.presets import eval_preset
 
         views = flipped_views(rgb) if self.flips else [rgb]
         xs = [eval_preset(v, self.config.min_size) for v in views]
+        outs = [{k: v.numpy() for k, v in o.items()} for o in self.model(xs)]
+        return merge_flipped(outs, rgb.shape[1], rgb.shape[0]) if self.flips else outs[0]
+
+    def raw(self, rgb: np.ndarray) -> dict[str, np.ndarray]:
+        """All of the model's detections (score >= its box_score_thresh) as numpy arrays."""
         with self._lock, self._torch.inference_mode():
-            outs = [{k: v.numpy() for k, v in o.items()} for o in self.model(xs)]
-            out = merge_flipped(outs, rgb.shape[1], rgb.shape[0]) if self.flips else outs[0]
+            out = self.network_output(rgb)
             if self.verifier is not None:
                 out = self._rescore(rgb, out, self.verifier)
             elif self.flips:

@@ -104,14 +104,11 @@ class Miner:
         """(Faster R-CNN alone after per-class NMS, the pair) for one RGB frame."""
         import torch
 
-        from grasp_detector.detect import class_nms, flipped_views, merge_flipped
-        from grasp_detector.presets import eval_preset
+        from grasp_detector.detect import class_nms
 
         d = self.det
-        xs = [eval_preset(v, d.config.min_size) for v in flipped_views(rgb)]
-        with torch.inference_mode():
-            outs = [{k: v.numpy() for k, v in o.items()} for o in d.model(xs)]
-            merged = merge_flipped(outs, rgb.shape[1], rgb.shape[0])
+        with d._lock, torch.inference_mode():
+            merged = d.network_output(rgb)
             return class_nms(merged), d._rescore(rgb, merged, d.verifier)
 
 

@@ -101,18 +101,16 @@ def sample_image(
         if iou(j[None], objects).max() < 0.3:
             out_boxes.append(j)
             out_labels.append(0)
-    if bait is not None and len(bait):  # no draw without them: old runs stay as they were
-        for b in bait[rng.permutation(len(bait))[:2]]:
-            j = jitter(b, rng, 0.05, 0.08)
-            if not len(objects) or iou(j[None], objects).max() < 0.3:
-                out_boxes.append(j)
-                out_labels.append(0)
+    free = []  # boxes known to hold no object; no draw without them: old runs stay as they were
+    if bait is not None and len(bait):
+        free.append(bait[rng.permutation(len(bait))[:2]])
     if mined is not None and len(mined):
-        for b in np.repeat(mined, MINED_REPEATS, axis=0):
-            j = jitter(b, rng, 0.05, 0.08)
-            if not len(objects) or iou(j[None], objects).max() < 0.3:
-                out_boxes.append(j)
-                out_labels.append(0)
+        free.append(np.repeat(mined, MINED_REPEATS, axis=0))
+    for b in np.concatenate(free) if free else ():
+        j = jitter(b, rng, 0.05, 0.08)
+        if not len(objects) or iou(j[None], objects).max() < 0.3:
+            out_boxes.append(j)
+            out_labels.append(0)
     if missed is not None and len(missed):
         for b in np.repeat(missed, MINED_REPEATS, axis=0):
             out_boxes.append(jitter(b[:4], rng, 0.05, 0.08))

@@ -109,13 +109,17 @@ def test_a_checkpoint_carries_its_crop_side_and_context(tmp_path):
         VerifierNet((8, 16, 16), crop=30)
 
 
-def test_rescore_keeps_the_detectors_class_and_merges_duplicates(tmp_path):
+def _constant_verifier(path, logits):
     net = VerifierNet((8, 16, 16))
-    with torch.no_grad():  # a net that always says "toroid": logits from the bias only
+    with torch.no_grad():  # a net that always says the same: logits from the bias only
         net.head[-1].weight.zero_()
-        net.head[-1].bias.copy_(torch.tensor([0.0, 0.0, 0.0, 5.0, 0.0]))
-    save_verifier(net, tmp_path / "v.pt", {"widths": [8, 16, 16]})
-    v = load_verifier(tmp_path / "v.pt")
+        net.head[-1].bias.copy_(torch.tensor(logits))
+    save_verifier(net, path, {"widths": [8, 16, 16]})
+    return path
+
+
+def test_rescore_keeps_the_detectors_class_and_merges_duplicates(tmp_path):
+    v = load_verifier(_constant_verifier(tmp_path / "v.pt", [0.0, 0.0, 0.0, 5.0, 0.0]))  # toroid
     p_toroid = np.exp(5) / (np.exp(5) + 4)
     raw = {
         "boxes": np.array([[10, 10, 40, 40], [11, 10, 41, 40], [100, 100, 130, 130]], np.float32),
@@ -131,15 +135,6 @@ def test_rescore_keeps_the_detectors_class_and_merges_duplicates(tmp_path):
     assert np.allclose(out["scores"], [p_toroid, p_toroid * 0.8], atol=1e-4)
     empty = rescore(np.zeros((224, 224, 3), np.uint8), {"boxes": np.zeros((0, 4))}, v)
     assert len(empty["labels"]) == 0
-
-
-def _constant_verifier(path, logits):
-    net = VerifierNet((8, 16, 16))
-    with torch.no_grad():  # a net that always says the same: logits from the bias only
-        net.head[-1].weight.zero_()
-        net.head[-1].bias.copy_(torch.tensor(logits))
-    save_verifier(net, path, {"widths": [8, 16, 16]})
-    return path
 
 
 def test_an_ensemble_averages_its_members_and_names_them(tmp_path):
