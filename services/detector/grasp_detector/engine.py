@@ -175,8 +175,13 @@ def train_one_epoch(
     clip_grad: float = 10.0,
     progress: bool = True,
     on_step: Callable[[int], None] | None = None,
+    bf16: bool = False,
 ) -> dict[str, float]:
-    """One pass over ``data`` in random order; stops early when the schedule's time is up."""
+    """One pass over ``data`` in random order; stops early when the schedule's time is up.
+
+    ``bf16`` runs the forward pass under bfloat16 autocast (the weights, the optimizer and
+    the summed loss stay float32): on a CPU with AMX or AVX512-BF16 a step is faster.
+    """
     model.train()
     order = rng.permutation(len(data))
     sums: dict[str, float] = {}
@@ -203,7 +208,9 @@ def train_one_epoch(
                 }
             )
         lr = schedule.step()
-        losses = model(imgs, targets)
+        with torch.autocast("cpu", dtype=torch.bfloat16, enabled=bf16):
+            losses = model(imgs, targets)
+        losses = {k: v.float() for k, v in losses.items()}
         loss = sum(losses.values())
         check_finite(loss, f"epoch {epoch}, step {schedule.steps} (lr {lr:.3g})", losses)
         optimizer.zero_grad(set_to_none=True)

@@ -61,3 +61,34 @@ def test_shadow_negatives_join_the_detectors_hard_negatives(tmp_path):
     for h, u, n, r in zip(hard, data.hard, shadows, data.records, strict=True):
         assert len(h) == len(u) + n
         np.testing.assert_allclose(h[len(u) :], np.array(r["shadow_boxes"]).reshape(-1, 4), 1e-5)
+
+
+def test_bf16_trains_both_stages_and_keeps_float32_weights(tmp_path, capsys):
+    """--bf16 autocasts the forward passes only: the saved weights are float32 and serve."""
+    import numpy as np
+    import torch
+
+    from grasp_detector.checkpoint import load_checkpoint, load_verifier
+    from grasp_detector.train import main
+    from grasp_sim.dataset import make_detection
+
+    data = tmp_path / "data"
+    make_detection(8, 4, seed=5, out=data, progress=False, distractor_p=1.0)
+    run = tmp_path / "run"
+    rc = main(
+        [
+            "--data", str(data), "--epochs", "1", "--batch-size", "4", "--threads", "1",
+            "--out", str(run), "--no-progress", "--bf16",
+            "--verifier-minutes", "0.03", "--verifier-data", str(data),
+            "--verifier-val", str(data),
+        ]
+    )  # fmt: skip
+    assert rc == 0
+    json.loads(capsys.readouterr().out.strip().splitlines()[-1])
+    det = load_checkpoint(run / "final.pt")
+    assert det.meta["args"]["bf16"] is True
+    params = list(det.model.parameters())
+    assert all(p.dtype == torch.float32 and torch.isfinite(p).all() for p in params)
+    ver = load_verifier(run / "verifier.pt")
+    probs = ver.probabilities(np.zeros((224, 224, 3), np.uint8), np.array([[10, 10, 60, 60]]))
+    assert probs.shape == (1, 5) and np.isclose(probs.sum(), 1.0, atol=1e-4)

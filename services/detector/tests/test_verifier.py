@@ -192,7 +192,7 @@ def test_training_stops_at_a_non_finite_loss_before_the_step():
         net.head[-1].bias.fill_(float("nan"))
     before = [p.detach().clone() for p in net.features.parameters()]
     args = argparse.Namespace(
-        lr=4e-3, minutes=1.0, batch=128, no_progress=True, crop=CROP, context=1.3
+        lr=4e-3, minutes=1.0, batch=128, no_progress=True, crop=CROP, context=1.3, bf16=False
     )
     with pytest.raises(NonFiniteLoss, match="verifier epoch 1, step 1"):
         fit(net, data, args, np.random.default_rng(0))
