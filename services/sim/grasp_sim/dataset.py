@@ -37,7 +37,7 @@ from grasp_sim.views import (  # noqa: F401  (re-exported: the dataset's documen
     scene_seed,
     truncations,
 )
-from grasp_sim.world import MAX_DISTRACTORS, OBJECT_CLASSES, World
+from grasp_sim.world import MAX_DISTRACTORS, OBJECT_CLASSES, TABLE_TOP_Z, World
 
 CATEGORIES = [
     {"id": i + 1, "name": n, "supercategory": "object"} for i, n in enumerate(OBJECT_CLASSES)
@@ -79,6 +79,9 @@ def _image_record(
         "gripper": world.gripper,
         "distractors": len(view.scene.distractors),
         "unknown_boxes": unknown,
+        # the camera's height above the table (m): with it a box's size in pixels is a size in
+        # metres, which a crop scaled to a fixed size hides (a cylinder from above is a disc)
+        "camera_height": round(float(world.camera_pose()[0][2]) - TABLE_TOP_Z, 5),
     }
     return record, list(masks.items())
 

@@ -51,6 +51,26 @@ def test_detection_records_truncation_and_unknown_boxes(tmp_path):
         assert 0 <= x1 < x2 <= 224 and 0 <= y1 < y2 <= 224
 
 
+def test_detection_records_the_camera_height_of_each_view(tmp_path):
+    """camera_height is the camera's height above the table for the pose the image was seen from."""
+    from grasp_sim.views import draw_detection_view
+    from grasp_sim.world import TABLE_TOP_Z, World
+
+    make_detection(6, 0, seed=13, out=tmp_path, progress=False, hard_p=0.5)
+    records = json.loads((tmp_path / "train.json").read_text())["images"]
+    world = World()
+    world.reset(0)
+    plain = [r for r in records if not r.get("hard_case")]
+    assert plain and len(plain) < len(records)  # both kinds are checked below
+    for r in records:
+        assert 0.2 < r["camera_height"] < 0.6, r  # the arm's camera heights over the table
+    for r in plain:
+        view = draw_detection_view(world, r["scene_seed"], distractors=r["distractors"])
+        world.teleport_arm(view.arm_q)
+        z = float(world.camera_pose()[0][2]) - TABLE_TOP_Z
+        assert r["camera_height"] == pytest.approx(z, abs=1e-4)
+
+
 def test_detection_dataset_is_reproducible(tmp_path):
     a, b = tmp_path / "a", tmp_path / "b"
     make_detection(3, 1, seed=9, out=a, progress=False)
