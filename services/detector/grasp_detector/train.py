@@ -83,9 +83,7 @@ def get_args_parser() -> argparse.ArgumentParser:
     p.add_argument(
         "--bf16",
         action="store_true",
-        help="bfloat16 autocast and channels-last weights for the forward pass (both stages): "
-        "about 1.2x the detector's and 1.4x the verifier's steps per minute on a CPU with "
-        "AMX/AVX512-BF16; the weights stay float32",
+        help="bfloat16 autocast of both stages' forward passes, float32 weights (AMX CPUs)",
     )
     p.add_argument("--eval-every", type=int, default=2, help="validate every N epochs (and last)")
     p.add_argument("--out", type=Path, default=Path("out/detector/run"), help="run folder")
@@ -123,9 +121,7 @@ def get_args_parser() -> argparse.ArgumentParser:
 
 def _dataset_seed(root: Path) -> int | None:
     summary = root / "summary.json"
-    if summary.is_file():
-        return json.loads(summary.read_text()).get("seed")
-    return None
+    return json.loads(summary.read_text()).get("seed") if summary.is_file() else None
 
 
 def write_model_card(path: Path, info: dict) -> None:
@@ -438,10 +434,7 @@ def train_verifier(args: argparse.Namespace) -> dict:
         vargs += ["--data", str(d)]
     vargs += ["--threads", str(args.threads), "--seed", str(args.seed)]
     vargs += ["--out", str(args.out / "verifier.pt")]
-    if args.no_progress:
-        vargs.append("--no-progress")
-    if args.bf16:
-        vargs.append("--bf16")
+    vargs += [f for f, on in (("--no-progress", args.no_progress), ("--bf16", args.bf16)) if on]
     try:
         res = verifier_train.train(verifier_train.get_args_parser().parse_args(vargs))
     except NonFiniteLoss as err:
