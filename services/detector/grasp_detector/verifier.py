@@ -209,12 +209,16 @@ class VerifierEnsemble:
     validation sets (issue 15, fifth round), behind the ``--shadow-negatives`` detector, the
     shipped verifier with one trained on mined mistakes and a wider crop (context 1.8) left
     4 hard-case misses and 11 false positives in 800 unknown-object images, where either
-    alone left 9 / 22 or 4 / 24. Not served by default: the three networks take 52.5 min to
-    train, over the 45-minute budget (the model card's fifth round).
+    alone left 9 / 22 or 4 / 24. Not served by default: trained within the 45-minute budget
+    (sixth round, bf16) it met every hard-case bar on two fresh seeds but made more false
+    positives on unknown objects than the shipped pair (the model card's fifth and sixth rounds).
     """
 
     members: tuple[Verifier, ...]
-    views: int = 1  # passed on to every member
+    views: int = 1  # every member reads this many views (set once here, not per frame)
+
+    def __post_init__(self) -> None:
+        self.members = tuple(replace(m, views=self.views) for m in self.members)
 
     @property
     def model_id(self) -> str:
@@ -223,9 +227,7 @@ class VerifierEnsemble:
 
     def probabilities(self, rgb: np.ndarray, boxes: np.ndarray) -> np.ndarray:
         """(N, 5) class probabilities: the mean of the members' (each with its own crop)."""
-        return np.mean(
-            [replace(m, views=self.views).probabilities(rgb, boxes) for m in self.members], axis=0
-        )
+        return np.mean([m.probabilities(rgb, boxes) for m in self.members], axis=0)
 
 
 def rescore(

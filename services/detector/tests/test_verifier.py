@@ -159,6 +159,7 @@ def test_an_ensemble_averages_its_members_and_names_them(tmp_path):
 
     det = make_detector("faster-rcnn", DEFAULT_WEIGHTS, verifier=f"{a},{b}")  # as the CLI has it
     assert det.model_id.endswith(f"+{ens.model_id}+flips") and det.verifier.views == 4
+    assert all(m.views == 4 for m in det.verifier.members)  # set once, not per frame
     assert det.detect(img) == []  # half unknown everywhere: nothing reaches 0.5
 
 
