@@ -315,7 +315,7 @@ def test_one_frozen_detector_replica_costs_at_most_one_retry(tmp_path):
 
         before = answered()
         for _ in range(6):
-            call(s.session, keys.DETECTOR_DETECT, DetectRequest(image=frame.image), DetectReply)
+            call(s.session, keys.DETECTOR_DETECT, DetectRequest.for_frame(frame), DetectReply)
         after = answered()
         work = [a - b - 1 for a, b in zip(after, before, strict=True)]  # minus one health query
         assert sum(work) == 6 and min(work) >= 2, f"queries per replica: {work}"

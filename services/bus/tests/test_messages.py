@@ -127,3 +127,20 @@ def test_robot_description_is_typed_and_checked():
         decode(encode(bad), RobotDescription)
     with pytest.raises(BusError, match="not a valid RobotDescription"):
         decode(encode({**msgspec.to_builtins(desc), "params": {}}), RobotDescription)
+
+
+def test_detect_request_for_a_frame_carries_the_camera_height():
+    """A Frame's camera pose is in the world frame, whose z = 0 is the table top."""
+    from grasp_bus.messages import CameraModel, Frame
+
+    img = Image.from_array(np.zeros((4, 4, 3), np.uint8))
+    cam = CameraModel(fx=200, fy=200, cx=2, cy=2, width=4, height=4,
+                      position=[0.1, -0.2, 0.37], rotation=[1, 0, 0, 0, -1, 0, 0, 0, -1])  # fmt: skip
+    frame = Frame(seq=9, stamp=0.0, sim_time=0.0, image=img, camera=cam, arm_q=[0] * 4,
+                  scene_seed=1)  # fmt: skip
+    req = DetectRequest.for_frame(frame, min_score=0.3)
+    assert (req.seq, req.min_score, req.camera_height) == (9, 0.3, 0.37)
+    assert decode(encode(req), DetectRequest).camera_height == 0.37
+    for bad in (0.0, -1.0, 11.0):
+        with pytest.raises(BusError, match=r"camera_height must lie in \(0, 10.0\] m"):
+            decode(encode(DetectRequest(image=img, camera_height=bad)), DetectRequest)

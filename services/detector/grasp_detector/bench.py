@@ -26,7 +26,15 @@ from grasp_bus import keys
 from grasp_bus.client import alive_instances, call_retry
 from grasp_bus.config import DEFAULT_ENDPOINT, make_config
 from grasp_bus.launch import Proc, start_router, start_service
-from grasp_bus.messages import CaptureRequest, DetectReply, DetectRequest, Frame, decode, encode
+from grasp_bus.messages import (
+    CaptureRequest,
+    DetectReply,
+    DetectRequest,
+    Frame,
+    decode,
+    encode,
+    frame_camera_height,
+)
 from grasp_bus.report import print_report
 from grasp_detector.detect import DEFAULT_TTA, add_verifier_arg
 from grasp_robotics.images import image_to_array
@@ -52,8 +60,12 @@ def in_process(
     n: int,
     verifier: str | None = "default",
     tta: str = DEFAULT_TTA,
+    heights: list[float] | None = None,
 ) -> dict:
-    """Median/p99 of detector.detect() in this process, at 1 and 2 torch threads."""
+    """Median/p99 of detector.detect() in this process, at 1 and 2 torch threads.
+
+    ``heights``: each image's camera height above the table (m), for a metric verifier.
+    """
     from grasp_detector.detect import make_detector
 
     det = make_detector(model, weights, verifier=verifier, tta=tta)
@@ -64,12 +76,13 @@ def in_process(
             import torch
 
             torch.set_num_threads(t)
-        for im in images[:3]:
-            det.detect(im)
+        hs = heights or [None] * len(images)
+        for im, h in zip(images[:3], hs[:3], strict=True):
+            det.detect(im, camera_height=h)
         ms = []
         for i in range(n):
             t0 = time.perf_counter()
-            det.detect(images[i % len(images)])
+            det.detect(images[i % len(images)], camera_height=hs[i % len(images)])
             ms.append((time.perf_counter() - t0) * 1000)
         out[f"threads_{t}"] = {"ms_p50": _pct(ms, 50), "ms_p99": _pct(ms, 99)}
     return out
@@ -136,7 +149,8 @@ def stream(session: zenoh.Session, frames: list[Frame] | None, seconds: float) -
 
 def queries(session: zenoh.Session, frame: Frame, seconds: float) -> dict:
     """Sequential detect queries with one frame: round-trip latency and throughput."""
-    req = DetectRequest(image=frame.image, seq=1)
+    req = DetectRequest.for_frame(frame)
+    req.seq = 1
     r = call_retry(session, keys.DETECTOR_DETECT, req, DetectReply, timeout=10.0)  # warm-up
     rtt, inf = [], []
     t0 = time.monotonic()
@@ -214,8 +228,15 @@ def main(argv: list[str] | None = None) -> int:
             frames = _frames(s, endpoint, tmp, args.secure, started, names)
             own_sim = len(frames) > 1
             images = [image_to_array(f.image).copy() for f in frames]
+            heights = [frame_camera_height(f) for f in frames]
             out["in_process"] = in_process(
-                args.model, args.weights, images, args.iterations, args.verifier, args.tta
+                args.model,
+                args.weights,
+                images,
+                args.iterations,
+                args.verifier,
+                args.tta,
+                heights,
             )
             if not alive_instances(s, "detector"):
                 extra = ["--model", args.model, "--threads", str(args.detector_threads), "--stream"]

@@ -171,8 +171,16 @@ class ClassicDetector:
         self.score_threshold = score_threshold
         self.min_area = min_area
 
-    def detect(self, rgb: np.ndarray, score_threshold: float | None = None) -> list[Detection]:
-        """Detections at or above ``score_threshold`` (default: the detector's), best first."""
+    def detect(
+        self,
+        rgb: np.ndarray,
+        score_threshold: float | None = None,
+        camera_height: float | None = None,
+    ) -> list[Detection]:
+        """Detections at or above ``score_threshold`` (default: the detector's), best first.
+
+        ``camera_height`` is accepted for the Detector contract; colour blobs ignore it.
+        """
         thr = self.score_threshold if score_threshold is None else score_threshold
         if rgb.dtype != np.uint8 or rgb.ndim != 3 or rgb.shape[2] != 3:
             raise ValueError(f"expected a uint8 RGB image (H, W, 3), got {rgb.dtype} {rgb.shape}")

@@ -29,8 +29,17 @@ class Detector(Protocol):
 
     model_id: str
 
-    def detect(self, rgb: np.ndarray, score_threshold: float | None = None) -> list[Detection]:
-        """Detections in one uint8 RGB image, best first, at or above the threshold."""
+    def detect(
+        self,
+        rgb: np.ndarray,
+        score_threshold: float | None = None,
+        camera_height: float | None = None,
+    ) -> list[Detection]:
+        """Detections in one uint8 RGB image, best first, at or above the threshold.
+
+        ``camera_height``: the camera's height above the table (m), for detectors that read
+        sizes in metres (a ``--metric`` verifier); others ignore it.
+        """
         ...
 
 
@@ -118,20 +127,28 @@ class FasterRCNNDetector:
         outs = [{k: v.numpy() for k, v in o.items()} for o in self.model(xs)]
         return merge_flipped(outs, rgb.shape[1], rgb.shape[0]) if self.flips else outs[0]
 
-    def raw(self, rgb: np.ndarray) -> dict[str, np.ndarray]:
+    def raw(self, rgb: np.ndarray, camera_height: float | None = None) -> dict[str, np.ndarray]:
         """All of the model's detections (score >= its box_score_thresh) as numpy arrays."""
         with self._lock, self._torch.inference_mode():
             out = self.network_output(rgb)
             if self.verifier is not None:
-                out = self._rescore(rgb, out, self.verifier)
+                out = self._rescore(rgb, out, self.verifier, camera_height=camera_height)
             elif self.flips:
                 out = class_nms(out)
         return out
 
-    def detect(self, rgb: np.ndarray, score_threshold: float | None = None) -> list[Detection]:
-        """Detections at or above ``score_threshold`` (default: the detector's), best first."""
+    def detect(
+        self,
+        rgb: np.ndarray,
+        score_threshold: float | None = None,
+        camera_height: float | None = None,
+    ) -> list[Detection]:
+        """Detections at or above ``score_threshold`` (default: the detector's), best first.
+
+        ValueError if the verifier reads metric crops and ``camera_height`` is missing.
+        """
         thr = self.score_threshold if score_threshold is None else score_threshold
-        r = self.raw(rgb)
+        r = self.raw(rgb, camera_height)
         return [
             Detection(
                 label=self.classes[int(lab) - 1],

@@ -98,7 +98,8 @@ def main(argv: list[str] | None = None) -> int:
     except errors as err:
         log.error("cannot start: %s", err)
         return 1
-    detector.detect(np.zeros((IMAGE_SIZE, IMAGE_SIZE, 3), np.uint8))  # warm-up: first call is slow
+    # warm-up (the first call is slow), at a typical observation height for a metric verifier
+    detector.detect(np.zeros((IMAGE_SIZE, IMAGE_SIZE, 3), np.uint8), camera_height=0.35)
     log.info("model %s (score >= %.2f)", detector.model_id, args.score_threshold)
     stream_detector = (
         detector.with_tta(args.stream_tta) if isinstance(detector, FasterRCNNDetector) else detector

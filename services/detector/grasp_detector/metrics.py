@@ -107,12 +107,23 @@ def coco_with_ignore(data, truncation_ignore: float | None) -> tuple[dict, int]:
     return data.coco | {"annotations": anns}, n
 
 
-def run_detector(detector: Detector, images: list[np.ndarray]) -> tuple[list[dict], list[float]]:
-    """All detections (no threshold) of every image as arrays, and per-image latency in ms."""
+def camera_heights(data) -> list[float | None]:
+    """Each image's camera height above the table (m) from its record (None if unrecorded)."""
+    return [r.get("camera_height") for r in data.records]
+
+
+def run_detector(
+    detector: Detector, images: list[np.ndarray], heights: list[float | None] | None = None
+) -> tuple[list[dict], list[float]]:
+    """All detections (no threshold) of every image as arrays, and per-image latency in ms.
+
+    ``heights``: each image's camera height (camera_heights), for a metric verifier.
+    """
     out, ms = [], []
-    for im in images:
+    heights = heights if heights is not None else [None] * len(images)
+    for im, h in zip(images, heights, strict=True):
         t = time.perf_counter()
-        dets = detector.detect(im, score_threshold=0.0)
+        dets = detector.detect(im, score_threshold=0.0, camera_height=h)
         ms.append((time.perf_counter() - t) * 1000)
         out.append(
             {

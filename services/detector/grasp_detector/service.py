@@ -27,7 +27,14 @@ import zenoh
 
 from grasp_bus import keys, publish
 from grasp_bus.errors import BusError, ErrorCode
-from grasp_bus.messages import DetectReply, DetectRequest, Frame, Image, decode
+from grasp_bus.messages import (
+    DetectReply,
+    DetectRequest,
+    Frame,
+    Image,
+    decode,
+    frame_camera_height,
+)
 from grasp_bus.presence import Presence
 from grasp_bus.server import Handler, Service
 from grasp_detector.detect import Detector
@@ -128,11 +135,18 @@ class DetectorService:
         stamp: float = 0.0,
         min_score: float | None = None,
         detector: Detector | None = None,
+        camera_height: float | None = None,
     ) -> DetectReply:
-        """Detect in one image (down to ``min_score`` if given) and wrap the result as a reply."""
+        """Detect in one image (down to ``min_score`` if given) and wrap the result as a reply.
+
+        A bad_request BusError where the detector needs the camera height and has none.
+        """
         detector = detector or self.detector
         t = time.perf_counter()
-        dets = detector.detect(rgb, min_score)
+        try:
+            dets = detector.detect(rgb, min_score, camera_height=camera_height)
+        except ValueError as err:  # what the request lacks (the image itself was validated)
+            raise BusError(ErrorCode.BAD_REQUEST, str(err), service="detector") from None
         ms = (time.perf_counter() - t) * 1000
         return DetectReply(
             detections=dets,
@@ -149,7 +163,13 @@ class DetectorService:
             self.stats["queries"] += 1
             self._queries_active += 1
         try:
-            return self.run(rgb, seq=req.seq, stamp=req.image.stamp, min_score=req.min_score)
+            return self.run(
+                rgb,
+                seq=req.seq,
+                stamp=req.image.stamp,
+                min_score=req.min_score,
+                camera_height=req.camera_height,
+            )
         finally:
             with self._lock:
                 self._queries_active -= 1
@@ -199,6 +219,7 @@ class DetectorService:
                     seq=frame.seq,
                     stamp=frame.stamp,
                     detector=self.stream_detector,
+                    camera_height=frame_camera_height(frame),
                 )
                 publish.put(self._pub, reply)
                 with self._lock:

@@ -35,22 +35,44 @@ LABELS = ("background", *CLASSES, "unknown")  # verifier classes; 0 and 4 reject
 UNKNOWN = len(LABELS) - 1
 GEOMETRY = 4  # box_geometry's features
 VIEWS = 4  # dihedral views a crop is averaged over at test time (detect's tta="flips")
+# --metric crops (verifier_train): the gripper camera's focal length in px at 224 px wide (the
+# sim's 60-degree fovy) and the height above the table the metric window is measured at
+FX = 202.05
+METRIC_DEPTH = 0.03
 DEFAULT_VERIFIER = WEIGHTS_DIR / "verifier.pt"
 # the served verifiers (several are averaged: VerifierEnsemble); one within the 45-min budget
 DEFAULT_VERIFIERS = (DEFAULT_VERIFIER,)
 
 
+def metric_side(camera_height: float, metric: float, fx: float = FX) -> float:
+    """Pixels that ``metric`` metres span at ``METRIC_DEPTH`` above the table, seen from above.
+
+    A crop at least this wide shows every object no larger than ``metric`` at its true size
+    relative to the others: a cylinder's top, a flat disc and a ball of one size in pixels
+    then differ in the crop as they do on the table (issue 15: a fixed crop hid this).
+    """
+    depth = camera_height - METRIC_DEPTH
+    if not np.isfinite(depth) or depth <= 0.01:
+        raise ValueError(f"camera height {camera_height} m is not above the objects")
+    return fx * metric / depth
+
+
 def crop_boxes(
-    rgb: np.ndarray, boxes: np.ndarray, size: int = CROP, context: float = CONTEXT
+    rgb: np.ndarray,
+    boxes: np.ndarray,
+    size: int = CROP,
+    context: float = CONTEXT,
+    min_side: float = 0.0,
 ) -> np.ndarray:
     """(N, size, size, 3) uint8 square crops centred on each box, ``context`` x its longer side.
 
-    Pixels beyond the image are black, so a crop also shows where the frame cuts the object.
+    ``min_side`` (px): no crop is narrower (metric_side). Pixels beyond the image are black,
+    so a crop also shows where the frame cuts the object.
     """
     boxes = np.asarray(boxes, np.float64).reshape(-1, 4)
     out = np.zeros((len(boxes), size, size, 3), np.uint8)
     for i, (x1, y1, x2, y2) in enumerate(boxes):
-        side = max(x2 - x1, y2 - y1, 4.0) * context
+        side = max(max(x2 - x1, y2 - y1, 4.0) * context, min_side)
         s = size / side
         cx, cy = (x1 + x2) / 2, (y1 + y2) / 2
         m = np.array([[s, 0, size / 2 - s * cx], [0, s, size / 2 - s * cy]], np.float64)
@@ -185,12 +207,19 @@ class Verifier:
     views: int = 1  # 1, 2, 4 or 8 dihedral views per crop, averaged (dihedral_views)
 
     @torch.inference_mode()
-    def probabilities(self, rgb: np.ndarray, boxes: np.ndarray) -> np.ndarray:
-        """(N, 5) class probabilities (LABELS order) of the boxes in one image."""
+    def probabilities(
+        self, rgb: np.ndarray, boxes: np.ndarray, camera_height: float | None = None
+    ) -> np.ndarray:
+        """(N, 5) class probabilities (LABELS order) of the boxes in one image.
+
+        ``camera_height`` (m above the table) is needed by a ``--metric`` checkpoint.
+        """
         if len(boxes) == 0:
             return np.zeros((0, len(LABELS)), np.float32)
         g = box_geometry(boxes, rgb.shape[1])
-        x = to_batch(crop_boxes(rgb, boxes, self.net.crop, self.context))
+        x = to_batch(
+            crop_boxes(rgb, boxes, self.net.crop, self.context, self.min_side(rgb, camera_height))
+        )
         xs, gs = dihedral_views(x, g, self.views)
         logits = self.net(xs, gs if self.net.geometry else None)
         return F.softmax(logits, dim=1).view(self.views, len(x), -1).mean(0).numpy()
@@ -199,6 +228,22 @@ class Verifier:
     def context(self) -> float:
         """Crop side / longer box side this checkpoint was trained with."""
         return float(self.meta.get("context", CONTEXT))
+
+    @property
+    def metric(self) -> float:
+        """The metric window (m) of the crops, 0 where they are scaled to the box only."""
+        return float(self.meta.get("metric") or 0.0)
+
+    def min_side(self, rgb: np.ndarray, camera_height: float | None) -> float:
+        """The narrowest crop (px) for this image: metric_side, or 0 without a window."""
+        if not self.metric:
+            return 0.0
+        if camera_height is None:
+            raise ValueError(
+                f"verifier {self.model_id} crops a {self.metric} m window and needs the "
+                "camera's height above the table (DetectRequest.camera_height)"
+            )
+        return metric_side(camera_height, self.metric, FX * rgb.shape[1] / 224)
 
 
 @dataclass
@@ -225,9 +270,11 @@ class VerifierEnsemble:
         """The members' ids joined by '+', in order."""
         return "+".join(m.model_id for m in self.members)
 
-    def probabilities(self, rgb: np.ndarray, boxes: np.ndarray) -> np.ndarray:
+    def probabilities(
+        self, rgb: np.ndarray, boxes: np.ndarray, camera_height: float | None = None
+    ) -> np.ndarray:
         """(N, 5) class probabilities: the mean of the members' (each with its own crop)."""
-        return np.mean([m.probabilities(rgb, boxes) for m in self.members], axis=0)
+        return np.mean([m.probabilities(rgb, boxes, camera_height) for m in self.members], axis=0)
 
 
 def rescore(
@@ -235,6 +282,7 @@ def rescore(
     out: dict[str, np.ndarray],
     verifier: Verifier | VerifierEnsemble,
     nms_iou: float = 0.5,
+    camera_height: float | None = None,
 ) -> dict[str, np.ndarray]:
     """Rescore a detector's raw output with the verifier; class-agnostic NMS.
 
@@ -257,7 +305,7 @@ def rescore(
             "labels": np.zeros(0, np.int64),
             "scores": np.zeros(0, np.float32),
         }
-    p = verifier.probabilities(rgb, boxes)[:, 1 : 1 + len(CLASSES)]
+    p = verifier.probabilities(rgb, boxes, camera_height)[:, 1 : 1 + len(CLASSES)]
     labels = np.asarray(out["labels"], np.int64)
     scores = p.max(axis=1).astype(np.float32)
     disagree = p.argmax(axis=1) + 1 != labels

@@ -42,12 +42,14 @@ from grasp_detector.verifier import (
     CONTEXT,
     CROP,
     DEFAULT_VERIFIER,
+    FX,
     LABELS,
     UNKNOWN,
     WIDTHS,
     VerifierNet,
     box_geometry,
     crop_boxes,
+    metric_side,
     to_batch,
     turn_geometry,
 )
@@ -74,8 +76,11 @@ def sample_image(
     bait: np.ndarray | None = None,
     mined: np.ndarray | None = None,
     missed: np.ndarray | None = None,
+    min_side: float = 0.0,
 ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """Training crops, labels and box geometry of one image (boxes jittered like a detector's).
+
+    ``min_side``: the narrowest crop in px (verifier.metric_side; 0: box-relative only).
 
     ``bait``: boxes known to hold no object (the dataset's ``shadow_boxes``, on cast
     shadows); up to two of them, lightly jittered, join as background where they overlap no
@@ -128,7 +133,7 @@ def sample_image(
         out_boxes.append(b)
         out_labels.append(0)
     b = np.array(out_boxes, np.float32).reshape(-1, 4)
-    crops = crop_boxes(rgb, b, crop, context)
+    crops = crop_boxes(rgb, b, crop, context, min_side)
     return crops, np.array(out_labels, np.int64), box_geometry(b, size)
 
 
@@ -155,11 +160,36 @@ def augment(
     return out, g
 
 
+def image_min_sides(data: DetectionSet, metric: float) -> np.ndarray:
+    """Each image's narrowest crop (px) for a ``metric`` window (zeros without one).
+
+    The window needs each image's ``camera_height``; a dataset made before it was recorded
+    cannot train a ``--metric`` verifier, and says so.
+    """
+    if not metric:
+        return np.zeros(len(data))
+    out = np.zeros(len(data))
+    for i, rec in enumerate(data.records):
+        h = rec.get("camera_height")
+        if h is None:
+            raise SystemExit(
+                f"image {rec.get('file_name', i)} has no camera_height: --metric needs "
+                "datasets made by this version of python -m grasp_sim.dataset detection"
+            )
+        out[i] = metric_side(float(h), metric, FX * data.images[i].shape[1] / 224)
+    return out
+
+
 def build_epoch(
-    data: DetectionSet, rng: np.random.Generator, crop: int = CROP, context: float = CONTEXT
+    data: DetectionSet,
+    rng: np.random.Generator,
+    crop: int = CROP,
+    context: float = CONTEXT,
+    metric: float = 0.0,
 ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """Every image's training crops, freshly jittered, with labels and geometry, as arrays."""
     crops, labels, geom = [], [], []
+    sides = image_min_sides(data, metric)
     for i in range(len(data)):
         unknown = data.hard[i] if data.hard else np.zeros((0, 4), np.float32)
         trunc = data.truncation[i] if data.truncation else np.zeros(len(data.boxes[i]))
@@ -170,6 +200,7 @@ def build_epoch(
             crop=crop, context=context, bait=np.array(bait, np.float32).reshape(-1, 4),
             mined=np.array(mined, np.float32).reshape(-1, 4),
             missed=np.array(data.records[i].get("missed_boxes", []), np.float32).reshape(-1, 5),
+            min_side=sides[i],
         )  # fmt: skip
         crops.append(c)
         labels.append(lab)
@@ -232,7 +263,7 @@ def fit(
     while not schedule.done():
         epoch += 1
         if epoch % 2 == 1:  # fresh box jitter every other epoch (the crops take seconds)
-            crops, labels, geom = build_epoch(data, rng, args.crop, args.context)
+            crops, labels, geom = build_epoch(data, rng, args.crop, args.context, args.metric)
         order = rng.permutation(len(labels))
         batch = min(args.batch, len(order))  # a tiny dataset still trains (smoke tests)
         net.train()
@@ -269,7 +300,9 @@ def train(args: argparse.Namespace) -> dict:
     rng = np.random.default_rng(args.seed)
     data = load_training_data(args)
     val = load_split(args.val, "test")
-    vc, vl, vg = build_epoch(val, np.random.default_rng(12345), args.crop, args.context)
+    vc, vl, vg = build_epoch(
+        val, np.random.default_rng(12345), args.crop, args.context, args.metric
+    )
     net = VerifierNet(WIDTHS, geometry=args.geometry, crop=args.crop)
     t0 = time.monotonic()
     epochs, steps, history = fit(net, data, args, rng)
@@ -280,6 +313,7 @@ def train(args: argparse.Namespace) -> dict:
         "geometry": net.geometry,
         "crop": args.crop,
         "context": args.context,
+        "metric": args.metric,
         "labels": list(LABELS),
         "args": json.loads(json.dumps(vars(args), default=str)),
         "data": [str(d) for d in args.data],
@@ -329,6 +363,13 @@ def get_args_parser() -> argparse.ArgumentParser:
         action="store_true",
         help="bfloat16 autocast for the forward pass: about 1.4x the steps per minute on a "
         "CPU with AMX/AVX512-BF16; the weights stay float32",
+    )
+    p.add_argument(
+        "--metric",
+        type=float,
+        default=0.0,
+        help="crop at least this many metres wide (at 3 cm above the table; needs each "
+        "image's camera_height), so a crop shows an object's true size (issue 15); 0: off",
     )
     p.add_argument("--no-progress", action="store_true")
     return p

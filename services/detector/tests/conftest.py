@@ -38,3 +38,19 @@ def render_scene():
 
     yield render
     renderer.close()
+
+
+@pytest.fixture(scope="session")
+def observation_height():
+    """The camera's height above the table at the observation pose (m): the served
+    verifier reads crops in metres and needs it with every image (DetectRequest.camera_height)."""
+    import mujoco
+
+    from grasp_sim.catalogue import TABLE_TOP_Z
+    from grasp_sim.world import World
+
+    world = World()
+    world.reset(0)
+    world.teleport_arm(world.observation_pose())
+    mujoco.mj_forward(world.model, world.data)
+    return float(world.camera_pose()[0][2]) - TABLE_TOP_Z

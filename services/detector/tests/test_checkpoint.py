@@ -49,7 +49,7 @@ def test_finds_the_three_objects_in_a_seeded_scene(render_scene, detector, seed)
         assert iou(np.array([d.box]), truth[d.label][None])[0, 0] > 0.8, (d, truth[d.label])
 
 
-def test_ignores_unknown_objects(render_scene, served):
+def test_ignores_unknown_objects(render_scene, served, observation_height):
     """Scenes with distractors, the served detector: nothing reported on an unknown object,
     no other false positive, and none of the three objects missed (each counted on its own,
     so a false positive can never make up for a miss)."""
@@ -57,7 +57,7 @@ def test_ignores_unknown_objects(render_scene, served):
     for seed in (21, 22, 23, 24):
         rgb, truth, unknown = render_scene(seed, distractors=2, unknown=True)
         assert set(truth) == set(CLASSES) and len(unknown) == 2, (seed, truth, unknown)
-        dets = served.detect(rgb)
+        dets = served.detect(rgb, camera_height=observation_height)
         gt_labels = np.array([CLASSES.index(n) + 1 for n in truth])
         pairs, unmatched_gt, unmatched_det = match(
             np.array(list(truth.values())),
@@ -102,14 +102,15 @@ def test_test_time_views_are_a_choice(served):
     one = make_detector("faster-rcnn", tta="none")
     assert one.verifier.views == 1 and not one.model_id.endswith("+flips")
     assert served.model_id == one.model_id + "+flips"
-    assert isinstance(one.detect(rgb), list) and isinstance(served.detect(rgb), list)
+    assert isinstance(one.detect(rgb, camera_height=0.35), list)
+    assert isinstance(served.detect(rgb, camera_height=0.35), list)
     with pytest.raises(ValueError, match="unknown test-time augmentation 'mirror'"):
         make_detector("faster-rcnn", tta="mirror")
 
 
-def test_flips_find_the_three_objects_in_a_seeded_scene(render_scene, served):
+def test_flips_find_the_three_objects_in_a_seeded_scene(render_scene, served, observation_height):
     rgb, truth = render_scene(7)
-    dets = served.detect(rgb)
+    dets = served.detect(rgb, camera_height=observation_height)
     assert sorted(d.label for d in dets) == sorted(truth), dets
     for d in dets:
         assert iou(np.array([d.box]), truth[d.label][None])[0, 0] > 0.8, (d, truth[d.label])

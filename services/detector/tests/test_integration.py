@@ -46,7 +46,7 @@ def _scene(session, seed=7):
 
 
 def _detect(session, frame, retry=False):
-    req = DetectRequest(image=frame.image, seq=frame.seq)
+    req = DetectRequest.for_frame(frame)
     fn = call_retry if retry else call
     return fn(session, keys.DETECTOR_DETECT, req, DetectReply, timeout=10)
 
@@ -80,7 +80,7 @@ def test_swap_to_classic_while_the_stack_runs(router, session, sim, tmp):
     answered (zero replies in the gap are retried briefly), and the sim is never restarted."""
     sim_pid = sim.pid
     frame = _scene(session, 8)
-    req = DetectRequest(image=frame.image)
+    req = DetectRequest.for_frame(frame)
     first = start_service("grasp_detector.main", router, "detector", ["--no-stream"], tmp)
     answers, errors = [], []
     stop = threading.Event()

@@ -38,9 +38,11 @@ class StubDetector:
     def __init__(self, gate=None):
         self.gate = gate
         self.calls = 0
+        self.heights = []  # the camera_height of each call, as the service passed it
 
-    def detect(self, rgb, score_threshold=None):
+    def detect(self, rgb, score_threshold=None, camera_height=None):
         self.calls += 1
+        self.heights.append(camera_height)
         if self.gate is not None:
             self.gate.wait(timeout=60)
         return [Detection(label="toroid", score=float(rgb.mean()) / 255, box=[1, 2, 3, 4])]
@@ -85,6 +87,40 @@ def test_detect(service, session):
     )
     assert rep.model == "stub-v0" and rep.seq == 5 and rep.detections[0].label == "toroid"
     assert abs(rep.detections[0].score - RGB.mean() / 255) < 1e-6
+
+
+def test_camera_height_reaches_the_detector(service, session):
+    req = DetectRequest(image=Image.from_array(RGB), camera_height=0.31)
+    call_retry(session, keys.DETECTOR_DETECT, req, DetectReply)
+    assert service.detector.heights[-1] == 0.31
+    req.camera_height = -0.2
+    with pytest.raises(BusError) as err:
+        call_retry(session, keys.DETECTOR_DETECT, req, DetectReply)
+    assert err.value.code == ErrorCode.BAD_REQUEST
+    assert "camera_height must lie in (0, 10.0] m, got -0.2" in err.value.message
+
+
+def test_served_detector_needs_the_camera_height(session, request):
+    """The shipped verifier reads crops in metres: a request without the camera's height is
+    a bad request that says so (nothing guessed), and the service goes on serving."""
+    from grasp_detector.detect import make_detector
+
+    # torchvision before MuJoCo's EGL context: the other order can crash importing triton
+    detector = make_detector("faster-rcnn", tta="none")
+    rgb, truth = request.getfixturevalue("render_scene")(7)
+    observation_height = request.getfixturevalue("observation_height")
+    svc = DetectorService(session, detector, stream=False)
+    try:
+        with pytest.raises(BusError) as err:
+            call_retry(session, keys.DETECTOR_DETECT, DetectRequest(image=Image.from_array(rgb)),
+                       DetectReply)  # fmt: skip
+        assert err.value.code == ErrorCode.BAD_REQUEST
+        assert "needs the camera's height above the table" in err.value.message
+        req = DetectRequest(image=Image.from_array(rgb), camera_height=observation_height)
+        rep = call_retry(session, keys.DETECTOR_DETECT, req, DetectReply)
+        assert sorted(d.label for d in rep.detections) == sorted(truth), rep.detections
+    finally:
+        svc.close()
 
 
 def test_jpeg_accepted(service, session):
@@ -248,7 +284,7 @@ def test_stream_keeps_only_the_latest_frame(router):
 
 def test_service_survives_a_detector_error(session):
     class Broken(StubDetector):
-        def detect(self, rgb, score_threshold=None):
+        def detect(self, rgb, score_threshold=None, camera_height=None):
             raise RuntimeError("boom")
 
     svc = DetectorService(session, Broken(), stream=False)

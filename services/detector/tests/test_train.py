@@ -92,3 +92,40 @@ def test_bf16_trains_both_stages_and_keeps_float32_weights(tmp_path, capsys):
     ver = load_verifier(run / "verifier.pt")
     probs = ver.probabilities(np.zeros((224, 224, 3), np.uint8), np.array([[10, 10, 60, 60]]))
     assert probs.shape == (1, 5) and np.isclose(probs.sum(), 1.0, atol=1e-4)
+
+
+def test_metric_verifier_trains_on_camera_heights_and_needs_one_to_serve(tmp_path, capsys):
+    """--metric: crops at least a fixed number of metres wide, scaled by each image's recorded
+    camera height; the checkpoint records the window and refuses to guess a missing height."""
+    import numpy as np
+    import pytest
+
+    from grasp_detector.checkpoint import load_verifier
+    from grasp_detector.verifier import metric_side
+    from grasp_detector.verifier_train import main
+    from grasp_sim.dataset import make_detection
+
+    data = tmp_path / "data"
+    make_detection(6, 3, seed=13, out=data, progress=False, distractor_p=1.0)
+    out = tmp_path / "v.pt"
+    args = ["train", "--data", str(data), "--val", str(data), "--minutes", "0.03",
+            "--threads", "1", "--metric", "0.075", "--no-progress", "--out", str(out)]  # fmt: skip
+    assert main(args) == 0
+    assert json.loads(capsys.readouterr().out.strip().splitlines()[-1])["steps"] >= 1
+    ver = load_verifier(out)
+    assert ver.metric == 0.075 and ver.meta["args"]["metric"] == 0.075
+    rgb = np.zeros((224, 224, 3), np.uint8)
+    box = np.array([[100, 100, 120, 120]], np.float32)
+    with pytest.raises(ValueError, match="needs the camera's height above the table"):
+        ver.probabilities(rgb, box)
+    assert ver.probabilities(rgb, box, camera_height=0.35).shape == (1, 5)
+    # at 0.35 m the window is wider than 1.3 x a 20 px box: the crop is metric
+    assert metric_side(0.35, 0.075) > 1.3 * 20
+    # a dataset made before camera_height was recorded cannot train one, and says so
+    for split in ("train", "test"):
+        js = json.loads((data / f"{split}.json").read_text())
+        for r in js["images"]:
+            r.pop("camera_height")
+        (data / f"{split}.json").write_text(json.dumps(js))
+    with pytest.raises(SystemExit, match="has no camera_height: --metric needs"):
+        main(args)

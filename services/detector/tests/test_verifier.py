@@ -193,7 +193,14 @@ def test_training_stops_at_a_non_finite_loss_before_the_step():
         net.head[-1].bias.fill_(float("nan"))
     before = [p.detach().clone() for p in net.features.parameters()]
     args = argparse.Namespace(
-        lr=4e-3, minutes=1.0, batch=128, no_progress=True, crop=CROP, context=1.3, bf16=False
+        lr=4e-3,
+        minutes=1.0,
+        batch=128,
+        no_progress=True,
+        crop=CROP,
+        context=1.3,
+        bf16=False,
+        metric=0.0,
     )
     with pytest.raises(NonFiniteLoss, match="verifier epoch 1, step 1"):
         fit(net, data, args, np.random.default_rng(0))
@@ -278,3 +285,28 @@ def test_verifier_views_average_the_turned_crops(tmp_path):
     with torch.inference_mode():
         want = torch.stack([torch.softmax(v.net(t), 1) for t in turned]).mean(0).numpy()
     assert np.allclose(four, want, atol=1e-5) and not np.allclose(four, one, atol=1e-4)
+
+
+def test_metric_crops_show_true_size():
+    """With a metric window a crop is at least metric_side wide, so two discs of one pixel
+    size seen from different heights differ in the crop as they do on the table, and a box
+    larger than the window keeps its own context."""
+    from grasp_detector.verifier import FX, METRIC_DEPTH, metric_side
+
+    # a 44 mm disc whose top is 6 cm high, from 0.35 m: its pixel size and the window
+    assert metric_side(0.35, 0.075) == pytest.approx(FX * 0.075 / (0.35 - METRIC_DEPTH))
+    img = np.zeros((224, 224, 3), np.uint8)
+    img[100:120, 100:120] = 255
+    box = np.array([[100, 100, 120, 120]], np.float32)
+    plain = crop_boxes(img, box, 32, 1.3)[0]
+    near = crop_boxes(img, box, 32, 1.3, metric_side(0.25, 0.075))[0]  # camera low: many px/m
+    far = crop_boxes(img, box, 32, 1.3, metric_side(0.45, 0.075))[0]
+    white = [int((c[..., 0] > 127).sum()) for c in (plain, far, near)]
+    # 20 px seen from low down is a smaller object than 20 px seen from high up, and so looks
+    assert white[0] > white[1] > white[2] > 0
+    big = np.array([[40, 40, 180, 180]], np.float32)
+    np.testing.assert_array_equal(
+        crop_boxes(img, big, 32, 1.3, metric_side(0.35, 0.075)), crop_boxes(img, big, 32, 1.3)
+    )
+    with pytest.raises(ValueError, match="not above the objects"):
+        metric_side(0.02, 0.075)

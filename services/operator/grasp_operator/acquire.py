@@ -100,7 +100,7 @@ def acquire(
         det = call_retry(
             session,
             keys.DETECTOR_DETECT,
-            DetectRequest(image=frame.image, seq=frame.seq),
+            DetectRequest.for_frame(frame),
             DetectReply,
             timeout=args.timeout,
         )

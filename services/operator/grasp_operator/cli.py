@@ -28,6 +28,7 @@ from grasp_bus.messages import (
     GraspResult,
     ResetRequest,
     SceneReply,
+    frame_camera_height,
 )
 from grasp_bus.presence import declare_client_token
 from grasp_operator.certs import add_parser as add_certs_parser
@@ -70,7 +71,9 @@ def cmd_snapshot(session: zenoh.Session, args: argparse.Namespace) -> dict:
     rgb = image_to_array(frame.image)
     dets, angle, notes = [], None, []
     try:
-        dets, angle, notes = look(session, frame.image, timeout=args.timeout)
+        dets, angle, notes = look(
+            session, frame.image, timeout=args.timeout, camera_height=frame_camera_height(frame)
+        )
     except BusError as err:  # the frame alone is still worth saving
         notes.append(f"no detections: {err.message}")
     img = annotate(rgb, dets, angle) if not args.raw else rgb

@@ -21,14 +21,25 @@ MIN_SCORE = 0.5
 
 
 def look(
-    session: zenoh.Session, image: Image, timeout: float = 5.0
+    session: zenoh.Session,
+    image: Image,
+    timeout: float = 5.0,
+    camera_height: float | None = None,
 ) -> tuple[list[Detection], float | None, list[str]]:
     """Detections, the best parallelepiped's image angle (or None) and the models used.
+
+    ``camera_height``: the camera's height above the table (m), which the served detector's
+    verifier needs (grasp_bus.messages.frame_camera_height gives a Frame's).
 
     Detections at ``MIN_SCORE`` or more; a BusError if the detector does not answer.
     """
     rep = call_retry(
-        session, keys.DETECTOR_DETECT, DetectRequest(image=image), DetectReply, timeout, startup=1.0
+        session,
+        keys.DETECTOR_DETECT,
+        DetectRequest(image=image, camera_height=camera_height),
+        DetectReply,
+        timeout,
+        startup=1.0,
     )
     dets = [d for d in rep.detections if d.score >= MIN_SCORE]
     notes = [rep.model]

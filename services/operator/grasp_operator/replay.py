@@ -151,7 +151,7 @@ def compare(session: zenoh.Session, path: Path, timeout: float) -> dict:
         now = call_retry(
             session,
             keys.DETECTOR_DETECT,
-            DetectRequest(image=frame.image, seq=frame.seq),
+            DetectRequest.for_frame(frame),
             DetectReply,
             timeout=timeout,
         )

@@ -137,7 +137,7 @@ class Picker:
         return call_retry(
             self.session,
             keys.DETECTOR_DETECT,
-            DetectRequest(image=frame.image, seq=frame.seq, min_score=min_score),
+            DetectRequest.for_frame(frame, min_score=min_score),
             DetectReply,
             timeout=self.t.detect,
             startup=1.0,

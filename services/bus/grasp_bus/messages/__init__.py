@@ -61,6 +61,7 @@ from grasp_bus.messages.perception import (
     ReloadRequest,
     WeightsReply,
     WeightsRequest,
+    frame_camera_height,
 )
 from grasp_bus.messages.pick import (
     ErrorInfo,
@@ -127,6 +128,7 @@ __all__ = [
     "StopRequest",
     "StopReply",
     "DetectRequest",
+    "frame_camera_height",
     "Detection",
     "DetectReply",
     "AngleRequest",

@@ -3,7 +3,9 @@
 from __future__ import annotations
 
 from grasp_bus.messages.core import Message, _bad
-from grasp_bus.messages.image import Image
+from grasp_bus.messages.image import Frame, Image
+
+MAX_CAMERA_HEIGHT = 10.0  # m; a DetectRequest's camera_height beyond this is a mistake
 
 
 class DetectRequest(Message, kw_only=True, forbid_unknown_fields=True):
@@ -14,11 +16,37 @@ class DetectRequest(Message, kw_only=True, forbid_unknown_fields=True):
     # Report detections down to this score instead of the detector's own threshold: the
     # planner asks for weak candidates to look at them again from closer (issue 15).
     min_score: float | None = None
+    # The camera's height above the table (m) when the image was taken, looking straight
+    # down: with it a box's size in pixels is a size in metres, which tells a cylinder's top
+    # from a flat disc or a ball (issue 15). The served verifier needs it (for_frame fills it).
+    camera_height: float | None = None
+
+    @classmethod
+    def for_frame(cls, frame: Frame, min_score: float | None = None) -> DetectRequest:
+        """The request for a sim Frame: its image, seq and camera height (frame_camera_height)."""
+        return cls(
+            image=frame.image,
+            seq=frame.seq,
+            min_score=min_score,
+            camera_height=frame_camera_height(frame),
+        )
 
     def validate(self) -> None:
         self.image.validate()
         if self.min_score is not None and not 0.0 <= self.min_score <= 1.0:
             raise _bad(f"min_score must lie in [0, 1], got {self.min_score}")
+        h = self.camera_height
+        if h is not None and not 0.0 < h <= MAX_CAMERA_HEIGHT:
+            raise _bad(f"camera_height must lie in (0, {MAX_CAMERA_HEIGHT}] m, got {h}")
+
+
+def frame_camera_height(frame: Frame) -> float:
+    """The frame's camera height above the table (m).
+
+    A Frame's camera pose is in the sim's world frame, whose z = 0 is the table top
+    (grasp_sim.catalogue.TABLE_TOP_Z; docs/architecture.md).
+    """
+    return float(frame.camera.position[2])
 
 
 class Detection(Message, kw_only=True, forbid_unknown_fields=True):

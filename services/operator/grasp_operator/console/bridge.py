@@ -34,6 +34,7 @@ from grasp_bus.messages import (
     StopReply,
     StopRequest,
     decode,
+    frame_camera_height,
 )
 from grasp_bus.presence import declare_client_token
 from grasp_operator.look import look
@@ -125,7 +126,12 @@ class Bridge:
             if frame is None:
                 continue
             try:
-                dets, angle, notes = look(self.session, frame.image, timeout=self.timeout)
+                dets, angle, notes = look(
+                    self.session,
+                    frame.image,
+                    timeout=self.timeout,
+                    camera_height=frame_camera_height(frame),
+                )
             except BusError as err:
                 self.overlay = ([], None)
                 self.emit({"type": "perception", "ok": False, "message": err.message})
