@@ -234,6 +234,11 @@ class Verifier:
         """The metric window (m) of the crops, 0 where they are scaled to the box only."""
         return float(self.meta.get("metric") or 0.0)
 
+    @property
+    def needs_camera_height(self) -> bool:
+        """Whether every image must come with the camera's height (a metric window)."""
+        return bool(self.metric)
+
     def min_side(self, rgb: np.ndarray, camera_height: float | None) -> float:
         """The narrowest crop (px) for this image: metric_side, or 0 without a window."""
         if not self.metric:
@@ -264,6 +269,11 @@ class VerifierEnsemble:
 
     def __post_init__(self) -> None:
         self.members = tuple(replace(m, views=self.views) for m in self.members)
+
+    @property
+    def needs_camera_height(self) -> bool:
+        """Whether any member reads metric crops."""
+        return any(m.needs_camera_height for m in self.members)
 
     @property
     def model_id(self) -> str:
@@ -298,6 +308,12 @@ def rescore(
     IoU >= ``nms_iou`` are dropped, since the detector may have boxed one object once per
     class.
     """
+    if camera_height is None and verifier.needs_camera_height:
+        # checked before the boxes, so an empty frame is refused like any other
+        raise ValueError(
+            f"verifier {verifier.model_id} reads metric crops and needs the camera's height "
+            "above the table (DetectRequest.camera_height)"
+        )
     boxes = np.asarray(out["boxes"], np.float32).reshape(-1, 4)
     if len(boxes) == 0:
         return {

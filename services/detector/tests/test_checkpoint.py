@@ -123,4 +123,6 @@ def test_a_one_view_twin_shares_the_networks_and_the_lock(served):
     assert served.verifier.views == 4 and served.model_id.endswith("+flips")  # unchanged
     assert twin.model_id == served.model_id.removesuffix("+flips")
     rgb = np.zeros((224, 224, 3), np.uint8)
-    assert twin.raw(rgb)["boxes"].shape[1] == 4
+    assert twin.raw(rgb, camera_height=0.35)["boxes"].shape[1] == 4
+    with pytest.raises(ValueError, match="needs the camera's height"):  # even with no boxes
+        twin.raw(rgb)

@@ -116,6 +116,9 @@ def test_served_detector_needs_the_camera_height(session, request):
                        DetectReply)  # fmt: skip
         assert err.value.code == ErrorCode.BAD_REQUEST
         assert "needs the camera's height above the table" in err.value.message
+        with pytest.raises(BusError, match="needs the camera's height"):  # an empty frame too
+            call_retry(session, keys.DETECTOR_DETECT,
+                       DetectRequest(image=Image.from_array(np.zeros_like(rgb))), DetectReply)  # fmt: skip
         req = DetectRequest(image=Image.from_array(rgb), camera_height=observation_height)
         rep = call_retry(session, keys.DETECTOR_DETECT, req, DetectReply)
         assert sorted(d.label for d in rep.detections) == sorted(truth), rep.detections
