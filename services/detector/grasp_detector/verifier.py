@@ -36,7 +36,7 @@ UNKNOWN = len(LABELS) - 1
 GEOMETRY = 4  # box_geometry's features
 VIEWS = 4  # dihedral views a crop is averaged over at test time (detect's tta="flips")
 # --metric crops (verifier_train): the gripper camera's focal length in px at 224 px wide (the
-# sim's 60-degree fovy) and the height above the table the metric window is measured at
+# sim's 58-degree vertical field of view) and the height above the table the window is measured at
 FX = 202.05
 METRIC_DEPTH = 0.03
 DEFAULT_VERIFIER = WEIGHTS_DIR / "verifier.pt"
