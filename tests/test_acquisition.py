@@ -8,6 +8,8 @@ the error) gives both figures. A ruined fine-tune is refused and the old model k
 from __future__ import annotations
 
 import json
+import subprocess
+import sys
 
 import numpy as np
 import pytest
@@ -15,7 +17,15 @@ from stacks import LocalStack
 
 from grasp_bus import keys
 from grasp_bus.client import call
-from grasp_bus.messages import AngleReply, AngleRequest, Image, WeightsReply, WeightsRequest
+from grasp_bus.messages import (
+    AngleReply,
+    AngleRequest,
+    Image,
+    ReloadReply,
+    ReloadRequest,
+    WeightsReply,
+    WeightsRequest,
+)
 
 
 @pytest.fixture(scope="module")
@@ -60,20 +70,39 @@ def test_a_ruined_fine_tune_is_refused_and_the_old_model_keeps_serving(stack, ac
     assert _served(stack) == before
 
 
-def test_fine_tuning_on_acquired_crops_is_accepted_and_served(stack, acquired, tmp_path):
-    """20 train crops, 8 epochs from the served weights: no worse on the 20 held-out ones.
+def _serve_a_weak_model(stack, acquired, tmp_path) -> str:
+    """Train an angle network 10 epochs from scratch on the 20 acquired train crops; serve it.
 
-    (Seeded and on one thread, the run is the same each time; the issue's bar, 300 crops,
-    is measured by the command in the README, not here.)
+    Why: the shipped model is within about 0.3 deg on acquired crops, and whether 8 epochs on
+    20 of them beat it by a hair or lose by one depended on which boxes the detector drew
+    (a verifier ensemble's crops turned 0.42 < 0.43 deg into 0.45 > 0.39). From a weak served
+    model (about 20 deg) 30 fine-tune epochs reach 3-4 deg, so this test checks the mechanism,
+    fine-tune the served weights, accept, hot-reload, and does not pass or fail by a hair. The issue's bar, 300
+    crops against the shipped model, is measured by the command in the angle model card.
     """
-    before = _served(stack)
+    weak = tmp_path / "weak_rgb.pt"
+    p = subprocess.run(
+        [sys.executable, "-m", "grasp_angle.train", "--input", "rgb", "--epochs", "10",
+         "--data", str(acquired), "--out", str(tmp_path / "weak"), "--export", str(weak),
+         "--no-progress"],
+        capture_output=True, text=True, timeout=120,
+    )  # fmt: skip
+    assert p.returncode == 0, p.stderr
+    rep = call(stack.session, keys.ANGLE_RELOAD, ReloadRequest(path=str(weak)), ReloadReply, 30)
+    assert _served(stack) == rep.model
+    return rep.model
+
+
+def test_fine_tuning_on_acquired_crops_is_accepted_and_served(stack, acquired, tmp_path):
+    """30 epochs from the served (weak) weights on 20 train crops: better on the 20 held out."""
+    before = _serve_a_weak_model(stack, acquired, tmp_path)
     p = stack.cli(
-        "retrain-angle", "--data", str(acquired), "--epochs", "8", "--out", str(tmp_path / "run"),
+        "retrain-angle", "--data", str(acquired), "--epochs", "30", "--out", str(tmp_path / "run"),
     )  # fmt: skip
     stdout, stderr = p.communicate(timeout=300)
     assert p.returncode == 0, stderr
     res = json.loads(stdout)
     assert res["mode"] == "fine-tuned" and res["held_out_crops"] == 20
-    assert res["val_mae_deg"] <= res["served_val_mae_deg"]
+    assert res["val_mae_deg"] < res["served_val_mae_deg"]
     assert res["previous"] == before and _served(stack) == res["model"] != before
     assert res["metrics"]["baseline_model"] == before
