@@ -119,7 +119,10 @@ def test_flips_find_the_three_objects_in_a_seeded_scene(render_scene, served, ob
 def test_a_one_view_twin_shares_the_networks_and_the_lock(served):
     twin = served.with_tta("none")
     assert twin.model is served.model and twin._lock is served._lock
-    assert twin.verifier.net is served.verifier.net and twin.verifier.views == 1
+    members = getattr(served.verifier, "members", (served.verifier,))  # one, or an ensemble
+    twins = getattr(twin.verifier, "members", (twin.verifier,))
+    assert all(t.net is m.net for t, m in zip(twins, members, strict=True))
+    assert twin.verifier.views == 1 and all(t.views == 1 for t in twins)
     assert served.verifier.views == 4 and served.model_id.endswith("+flips")  # unchanged
     assert twin.model_id == served.model_id.removesuffix("+flips")
     rgb = np.zeros((224, 224, 3), np.uint8)

@@ -46,6 +46,12 @@ from grasp_bus.messages import (
 from grasp_robotics.crops import binarize, image_angle_deg, square_crop
 from grasp_robotics.images import image_to_array
 
+# Peak learning rate of retrain-angle's fine-tune. The served model is already within about
+# 0.3 deg on acquired crops, and 5e-4 (the first default) moved it away: on 300 fresh crops
+# (seeds 410000 and 420000) 30 epochs gave 0.331 / 0.400 deg against the served 0.321 / 0.377
+# and were refused; 1e-4 gave 0.320 / 0.377, no worse (the angle model card).
+FINE_TUNE_LR = 1e-4
+
 
 def _save_crop(
     out: Path, i: int, frame: Frame, box: list[float], yaw: float, seed: int, test: bool

@@ -31,6 +31,7 @@ from grasp_bus.messages import (
     frame_camera_height,
 )
 from grasp_bus.presence import declare_client_token
+from grasp_operator.acquire import FINE_TUNE_LR
 from grasp_operator.certs import add_parser as add_certs_parser
 from grasp_operator.console.server import add_parser as add_console_parser
 from grasp_operator.look import look
@@ -211,7 +212,9 @@ def _add_acquisition_parsers(sub: argparse._SubParsersAction) -> None:
     )
     t.add_argument("--input", choices=["rgb", "binary"], default="rgb")
     t.add_argument("--epochs", type=int, default=30)
-    t.add_argument("--lr", type=float, default=5e-4, help="peak learning rate of the fine-tune")
+    t.add_argument(
+        "--lr", type=float, default=FINE_TUNE_LR, help="peak learning rate of the fine-tune"
+    )
     t.add_argument(
         "--from-scratch",
         action="store_true",

@@ -266,7 +266,7 @@ class Bridge:
 
     def retrain(self, data: str, epochs: int, accept_mae: float | None, out: str) -> Event:
         """Fine-tune the served angle network on acquired crops; hot-reload it if no worse."""
-        from grasp_operator.acquire import retrain
+        from grasp_operator.acquire import FINE_TUNE_LR, retrain
 
         if not (Path(data) / "labels.json").is_file():
             raise BusError(
@@ -280,7 +280,7 @@ class Bridge:
             out=out,
             accept_mae=accept_mae,
             mix=[],
-            lr=5e-4,
+            lr=FINE_TUNE_LR,
             from_scratch=False,
             timeout=self.timeout,
         )
