@@ -16,8 +16,10 @@ grasp_detector.figures.
 from __future__ import annotations
 
 import argparse
+import json
 import logging
 import os
+import sys
 import tempfile
 from pathlib import Path
 
@@ -44,14 +46,40 @@ from grasp_detector.metrics import (
 log = logging.getLogger("grasp-detector.evaluate")
 
 
+class OtherSetError(ValueError):
+    """A ``--sets`` folder holds a different test set than the one asked for."""
+
+
 def generate(n: int, seed: int, out: Path, distractor_p: float, hard: str | None = None) -> Path:
-    """A fresh test set from the sim (all ``n`` images in test.json); every one ``hard`` if given."""
+    """A fresh test set from the sim (all ``n`` images in test.json); every one ``hard`` if given.
+
+    A folder that already holds this very set (``--sets``) is reused as it is, so a second
+    detector or verifier is scored on the same images without rendering them again (2,900
+    images take about 9 min); one that holds another set is refused (OtherSetError).
+    """
+    if (out / "summary.json").is_file():
+        _check_same_set(out, n, seed, distractor_p, hard)
+        return out
     os.environ.setdefault("MUJOCO_GL", "egl")
     from grasp_sim.dataset import make_detection
 
     extra = {"hard_p": 1.0, "hard_cases": (hard,)} if hard else {}
     make_detection(n, n, seed, out, distractor_p=distractor_p, progress=False, **extra)
     return out
+
+
+def _check_same_set(out: Path, n: int, seed: int, distractor_p: float, hard: str | None) -> None:
+    """Raise OtherSetError unless ``out``'s summary.json describes the set generate() would make."""
+    got = json.loads((out / "summary.json").read_text())
+    cases = {k: v for k, v in got.get("hard_cases", {}).items() if v}
+    want = {"test": n, "train": 0, "seed": seed, "distractor_p": distractor_p}
+    diff = [f"{k} {got.get(k)} (wanted {v})" for k, v in want.items() if got.get(k) != v]
+    if cases != ({hard: n} if hard else {}):
+        diff.append(f"hard cases {cases or 'none'} (wanted {hard or 'none'})")
+    if diff:
+        raise OtherSetError(
+            f"{out} holds another set: {', '.join(diff)}; remove it or name another --sets folder"
+        )
 
 
 def hard_case_seed(seed: int, k: int) -> int:
@@ -150,8 +178,43 @@ def get_args_parser() -> argparse.ArgumentParser:
     )
     p.add_argument("--threads", type=int, default=1, help="torch threads")
     p.add_argument("--out", type=Path, default=Path("out/detector/eval"), help="figures here")
+    p.add_argument(
+        "--sets",
+        type=Path,
+        default=None,
+        help="keep the generated test sets under this folder and reuse them when they are "
+        "the same sets (to score another detector or verifier on the same images)",
+    )
     p.add_argument("--json", action="store_true", help="print only the JSON object")
     return p
+
+
+def _evaluate_all(args: argparse.Namespace, detector: Detector, root: Path) -> dict:
+    """Generate (or reuse, under ``root``) the test sets and evaluate ``detector`` on them."""
+    from grasp_detector.engine import load_split
+
+    if args.data is not None:
+        data = load_split(args.data, "test")
+    else:
+        data = load_split(generate(args.n, args.seed, root / "test", 0.3), "test")
+    distractors = None
+    if args.distractor_n > 0:
+        droot = generate(args.distractor_n, args.seed + 1, root / "distractors", 1.0)
+        distractors = load_split(droot, "test")
+    res = evaluate_detector(
+        detector,
+        data,
+        distractors,
+        args.score_threshold,
+        args.out,
+        args.model,
+        None if args.truncation_ignore >= 1 else args.truncation_ignore,
+    )
+    if args.hard_n > 0:
+        res["hard_cases"] = evaluate_hard_cases(
+            detector, args.hard_n, args.seed, root, args.score_threshold, args.out
+        )
+    return res
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -162,33 +225,15 @@ def main(argv: list[str] | None = None) -> int:
         import torch
 
         torch.set_num_threads(args.threads)
-    from grasp_detector.engine import load_split
-
     detector = make_detector(
         args.model, args.weights, args.score_threshold, args.verifier, args.tta
     )
-    with tempfile.TemporaryDirectory(prefix="grasp-det-eval-") as tmp:
-        if args.data is not None:
-            data = load_split(args.data, "test")
-        else:
-            data = load_split(generate(args.n, args.seed, Path(tmp) / "test", 0.3), "test")
-        distractors = None
-        if args.distractor_n > 0:
-            droot = generate(args.distractor_n, args.seed + 1, Path(tmp) / "distractors", 1.0)
-            distractors = load_split(droot, "test")
-        res = evaluate_detector(
-            detector,
-            data,
-            distractors,
-            args.score_threshold,
-            args.out,
-            args.model,
-            None if args.truncation_ignore >= 1 else args.truncation_ignore,
-        )
-        if args.hard_n > 0:
-            res["hard_cases"] = evaluate_hard_cases(
-                detector, args.hard_n, args.seed, Path(tmp), args.score_threshold, args.out
-            )
+    try:
+        with tempfile.TemporaryDirectory(prefix="grasp-det-eval-") as tmp:
+            res = _evaluate_all(args, detector, args.sets or Path(tmp))
+    except OtherSetError as err:
+        print(f"grasp_detector.evaluate: {err}", file=sys.stderr)
+        return 2
     res["seed"] = None if args.data is not None else args.seed
     res["data"] = str(args.data) if args.data is not None else f"sim seed {args.seed}"
     print_report(res, args.json)

@@ -1,7 +1,9 @@
 """Matching rules of the evaluation: hits, misses, false positives, truncated ignore regions."""
 
 import numpy as np
+import pytest
 
+from grasp_detector.evaluate import OtherSetError, generate
 from grasp_detector.metrics import coco_with_ignore, confusion, false_positives, match_ignoring
 
 
@@ -53,3 +55,15 @@ def test_threshold_and_ignore_in_the_coco_ground_truth():
     assert n == 1 and [a["iscrowd"] for a in gt["annotations"]] == [1, 0]
     assert data.coco["annotations"][0]["iscrowd"] == 0  # the dataset itself is not changed
     assert coco_with_ignore(data, None) == (data.coco, 0)
+
+
+def test_kept_sets_are_reused_and_another_set_is_refused(tmp_path):
+    """``--sets``: a folder holding the same set is not rendered again; another one is refused."""
+    out = generate(2, 4242, tmp_path / "test", 0.3)
+    stamp = (out / "test.json").stat().st_mtime_ns
+    assert generate(2, 4242, tmp_path / "test", 0.3) == out
+    assert (out / "test.json").stat().st_mtime_ns == stamp  # reused, not rendered again
+    with pytest.raises(OtherSetError, match="seed 4242 \\(wanted 4243\\)"):
+        generate(2, 4243, tmp_path / "test", 0.3)
+    with pytest.raises(OtherSetError, match="hard cases none \\(wanted discs\\)"):
+        generate(2, 4242, tmp_path / "test", 0.3, "discs")
