@@ -76,9 +76,10 @@ def _serve_a_weak_model(stack, acquired, tmp_path) -> str:
     Why: the shipped model is within about 0.3 deg on acquired crops, and whether 8 epochs on
     20 of them beat it by a hair or lose by one depended on which boxes the detector drew
     (a verifier ensemble's crops turned 0.42 < 0.43 deg into 0.45 > 0.39). From a weak served
-    model (about 20 deg) 30 fine-tune epochs reach about 6 deg, so this test checks the mechanism,
-    fine-tune the served weights, accept, hot-reload, and does not pass or fail by a hair. The issue's bar, 300
-    crops against the shipped model, is measured by the command in the angle model card.
+    model (about 20 deg) 30 fine-tune epochs reach about 6 deg, so this test checks the
+    mechanism (fine-tune the served weights, accept, hot-reload) and does not pass or fail by
+    a hair. The issue's bar, 300 crops against the shipped model, is measured by the command
+    in the angle model card.
     """
     weak = tmp_path / "weak_rgb.pt"
     p = subprocess.run(

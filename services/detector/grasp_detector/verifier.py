@@ -261,7 +261,9 @@ class VerifierEnsemble:
     4 hard-case misses and 11 false positives in 800 unknown-object images, where either
     alone left 9 / 22 or 4 / 24. Not served by default: trained within the 45-minute budget
     (sixth round, bf16) it met every hard-case bar on two fresh seeds but made more false
-    positives on unknown objects than the shipped pair (the model card's fifth and sixth rounds).
+    positives on unknown objects than the shipped pair (the model card's fifth and sixth rounds),
+    and with metric members it saved one whole object in 3,665 on two more fresh seeds (the
+    seventh and eighth rounds), too little for a third network.
     """
 
     members: tuple[Verifier, ...]
