@@ -21,6 +21,12 @@ known objects at most ``MISS_TRUNCATION`` cut by the frame that the pair did not
 their label (IoU >= 0.5, score >= ``MISS_SCORE``), most of them a cylinder seen from above that
 the verifier took for the unknown disc, pale on a pale table or half in a shadow (fifth
 round). The verifier trains on each several times (verifier_train.MINED_REPEATS).
+
+``--subset OUT`` also writes a dataset of only the images that hold a mined mistake (their
+images hard-linked where the file system allows). Why: the served pair misses about one
+whole object in 1,200, so finding a few dozen takes tens of thousands of fresh scenes, and
+training the verifier on all of them would cost its budget epochs over images it already
+gets right (ninth round).
 """
 
 from __future__ import annotations
@@ -28,6 +34,8 @@ from __future__ import annotations
 import argparse
 import json
 import logging
+import os
+import shutil
 from pathlib import Path
 
 import numpy as np
@@ -145,6 +153,66 @@ def mine(root: Path, miner: Miner, min_score: float, progress: bool = True) -> d
     return summary
 
 
+def has_mistake(record: dict) -> bool:
+    """Whether a mined record holds a false box or a missed object."""
+    return bool(record.get("false_boxes")) or bool(record.get("missed_boxes"))
+
+
+def write_subset(roots: list[Path], out: Path) -> dict:
+    """A train-only dataset at ``out`` of the mined images of ``roots`` that hold a mistake.
+
+    Every object of those images comes along (the verifier trains on all of them); image
+    ids and files are renumbered, the files hard-linked (copied across file systems).
+    """
+    if (out / "train.json").exists():
+        raise FileExistsError(f"{out} already holds a dataset; remove it or name another")
+    (out / "images").mkdir(parents=True, exist_ok=True)
+    images, anns, sources = [], [], []
+    categories: list = []
+    for root in roots:
+        for split in ("train", "test"):
+            path = root / f"{split}.json"
+            if not path.is_file():
+                continue
+            coco = json.loads(path.read_text())
+            categories = coco.get("categories", categories)
+            by_image: dict[int, list[dict]] = {}
+            for a in coco["annotations"]:
+                by_image.setdefault(a["image_id"], []).append(a)
+            for im in filter(has_mistake, coco["images"]):
+                new_id = len(images)
+                name = f"images/{new_id:05d}.png"
+                _link(root / im["file_name"], out / name)
+                images.append(
+                    im | {"id": new_id, "file_name": name, "source": f"{root}/{im['file_name']}"}
+                )
+                for a in by_image.get(im["id"], []):
+                    anns.append(a | {"id": len(anns), "image_id": new_id})
+            sources.append(f"{root}/{split}")
+    info = {"description": "zgrasp mined subset (train)", "sources": sources}
+    coco = {"info": info, "images": images, "annotations": anns, "categories": categories}
+    (out / "train.json").write_text(json.dumps(coco))
+    summary = {
+        "kind": "detection",
+        "images": len(images),
+        "train": len(images),
+        "test": 0,
+        "annotations": len(anns),
+        "missed_boxes": sum(len(im.get("missed_boxes", [])) for im in images),
+        "false_boxes": sum(len(im.get("false_boxes", [])) for im in images),
+        "sources": sources,
+    }
+    (out / "summary.json").write_text(json.dumps(summary, indent=2))
+    return summary
+
+
+def _link(src: Path, dst: Path) -> None:
+    try:
+        os.link(src, dst)
+    except OSError:
+        shutil.copyfile(src, dst)
+
+
 def main(argv: list[str] | None = None) -> int:
     """CLI: mine every --data dataset in place; print one JSON summary per dataset."""
     p = argparse.ArgumentParser(
@@ -156,6 +224,12 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--min-score", type=float, default=0.3)
     p.add_argument("--threads", type=int, default=2)
     p.add_argument("--no-progress", action="store_true")
+    p.add_argument(
+        "--subset",
+        type=Path,
+        default=None,
+        help="also write a train-only dataset here of the images that hold a mined mistake",
+    )
     args = p.parse_args(argv)
     logging.basicConfig(level="INFO")
     import torch
@@ -166,9 +240,13 @@ def main(argv: list[str] | None = None) -> int:
     for d in args.data:
         if not (d / "train.json").is_file() and not (d / "test.json").is_file():
             p.error(f"{d}: no train.json or test.json (make it with python -m grasp_sim.dataset)")
+    if args.subset is not None and (args.subset / "train.json").exists():
+        p.error(f"--subset {args.subset} already holds a dataset; remove it or name another")
     miner = Miner(args.weights, args.verifier)
     for d in args.data:
         print(json.dumps(mine(d, miner, args.min_score, not args.no_progress)), flush=True)
+    if args.subset is not None:
+        print(json.dumps({"subset": str(args.subset)} | write_subset(args.data, args.subset)))
     return 0
 
 

@@ -6,6 +6,7 @@ import numpy as np
 import pytest
 
 from grasp_detector.boxes import iou
+from grasp_detector.engine import load_split
 from grasp_detector.mine import MAX_IOU, false_boxes, main, missed_boxes
 
 
@@ -48,10 +49,12 @@ def test_mine_writes_false_boxes_clear_of_every_object(tmp_path, capsys):
     from grasp_sim.dataset import make_detection
 
     make_detection(8, 2, seed=45, out=tmp_path, distractor_p=1.0, progress=False)
+    sub = tmp_path / "mined"
     rc = main(["--data", str(tmp_path), "--weights", str(DEFAULT_WEIGHTS), "--verifier",
-               str(DEFAULT_VERIFIER), "--min-score", "0.05", "--threads", "1", "--no-progress"])  # fmt: skip
+               str(DEFAULT_VERIFIER), "--min-score", "0.05", "--threads", "1", "--no-progress",
+               "--subset", str(sub)])  # fmt: skip
     assert rc == 0
-    summary = json.loads(capsys.readouterr().out.strip())
+    summary, subset = (json.loads(line) for line in capsys.readouterr().out.strip().splitlines())
     assert summary["images"] == 8
     n = 0
     for split in ("train", "test"):
@@ -68,6 +71,42 @@ def test_mine_writes_false_boxes_clear_of_every_object(tmp_path, capsys):
             if len(fb) and len(objs):
                 assert iou(fb, objs).max() < MAX_IOU
     assert n == summary["false_boxes"] > 0  # at 0.05 the Faster R-CNN alone leaves some
+    # the subset: exactly the images with a mistake, every object of theirs, loadable
+    with_any = [
+        im
+        for split in ("train", "test")
+        for im in json.loads((tmp_path / f"{split}.json").read_text())["images"]
+        if im["false_boxes"] or im["missed_boxes"]
+    ]
+    assert 0 < subset["images"] == len(with_any) < 10
+    assert subset["false_boxes"] == n
+    data = load_split(sub, "train")
+    assert len(data) == len(with_any)
+    for rec, src, boxes in zip(data.records, with_any, data.boxes, strict=True):
+        assert rec["false_boxes"] == src["false_boxes"] and rec["source"].endswith(src["file_name"])
+        assert len(boxes) == sum(1 for a in _annotations(tmp_path, src))
+    with pytest.raises(SystemExit):  # a folder that already holds a dataset is refused
+        main(
+            [
+                "--data",
+                str(tmp_path),
+                "--weights",
+                "w.pt",
+                "--verifier",
+                "v.pt",
+                "--subset",
+                str(sub),
+            ]
+        )
+
+
+def _annotations(root, image):
+    """The annotations of one mined image, from whichever split holds it."""
+    for split in ("train", "test"):
+        coco = json.loads((root / f"{split}.json").read_text())
+        if any(im["file_name"] == image["file_name"] for im in coco["images"]):
+            return [a for a in coco["annotations"] if a["image_id"] == image["id"]]
+    return []
 
 
 def test_mine_refuses_a_folder_without_a_dataset(tmp_path):
