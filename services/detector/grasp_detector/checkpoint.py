@@ -158,7 +158,10 @@ def load_verifier(path: str | Path) -> Verifier:
         )
     meta = ck["meta"]
     net = VerifierNet(
-        tuple(meta["widths"]), geometry=bool(meta.get("geometry")), crop=int(meta.get("crop", CROP))
+        tuple(meta["widths"]),
+        geometry=bool(meta.get("geometry")),
+        crop=int(meta.get("crop", CROP)),
+        box_channel=bool(meta.get("box_channel")),
     )
     try:
         net.load_state_dict(ck["state_dict"])

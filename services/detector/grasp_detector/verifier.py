@@ -63,20 +63,22 @@ def crop_boxes(
     size: int = CROP,
     context: float = CONTEXT,
     min_side: float = 0.0,
+    box_channel: bool = False,
 ) -> np.ndarray:
     """(N, size, size, 3) uint8 square crops centred on each box, ``context`` x its longer side.
 
     ``min_side`` (px): no crop is narrower (metric_side). Pixels beyond the image are black,
-    so a crop also shows where the frame cuts the object.
+    so a crop also shows where the frame cuts the object. ``box_channel``: a fourth channel
+    holds the box itself (box_mask).
     """
     boxes = np.asarray(boxes, np.float64).reshape(-1, 4)
-    out = np.zeros((len(boxes), size, size, 3), np.uint8)
+    out = np.zeros((len(boxes), size, size, 4 if box_channel else 3), np.uint8)
     for i, (x1, y1, x2, y2) in enumerate(boxes):
         side = max(max(x2 - x1, y2 - y1, 4.0) * context, min_side)
         s = size / side
         cx, cy = (x1 + x2) / 2, (y1 + y2) / 2
         m = np.array([[s, 0, size / 2 - s * cx], [0, s, size / 2 - s * cy]], np.float64)
-        out[i] = cv2.warpAffine(
+        out[i, ..., :3] = cv2.warpAffine(
             rgb,
             m,
             (size, size),
@@ -84,7 +86,27 @@ def crop_boxes(
             borderMode=cv2.BORDER_CONSTANT,
             borderValue=(0, 0, 0),
         )
+        if box_channel:
+            h = size / 2
+            out[i, ..., 3] = box_mask(
+                size, (x1 - cx) * s + h, (y1 - cy) * s + h, (x2 - cx) * s + h, (y2 - cy) * s + h
+            )
     return out
+
+
+def box_mask(size: int, x1: float, y1: float, x2: float, y2: float) -> np.ndarray:
+    """(size, size) uint8: 255 x the share of each pixel the box (crop pixels) covers.
+
+    Why: a metric crop shows an object's true size, but a dark object in a shadow, or one
+    coloured like the table, has edges too faint to measure (issue 15's last whole-object
+    misses: dark cylinders from above in the arm's shadow, taken for the unknown disc); the
+    detector's box is still tight (IoU 0.96-0.98), so its size, drawn into the crop, stays
+    readable however faint the object.
+    """
+    edges = np.arange(size + 1, dtype=np.float64)
+    cover_x = np.clip(np.minimum(edges[1:], x2) - np.maximum(edges[:-1], x1), 0, 1)
+    cover_y = np.clip(np.minimum(edges[1:], y2) - np.maximum(edges[:-1], y1), 0, 1)
+    return np.round(255 * np.outer(cover_y, cover_x)).astype(np.uint8)
 
 
 class VerifierNet(nn.Module):
@@ -101,6 +123,7 @@ class VerifierNet(nn.Module):
         hidden: int = 128,
         geometry: bool = False,
         crop: int = CROP,
+        box_channel: bool = False,
     ) -> None:
         super().__init__()
         if crop % 8:
@@ -108,12 +131,14 @@ class VerifierNet(nn.Module):
         w1, w2, w3 = widths
         self.geometry = geometry  # also read where the box is in the frame and how big
         self.crop = crop
+        self.box_channel = box_channel  # a fourth input channel: the box (box_mask)
+        cin = 4 if box_channel else 3
 
         def cbr(cin: int, cout: int) -> list[nn.Module]:
             return [nn.Conv2d(cin, cout, 3, padding=1, bias=False), nn.BatchNorm2d(cout), nn.ReLU()]
 
         self.features = nn.Sequential(
-            *cbr(3, w1),
+            *cbr(cin, w1),
             nn.MaxPool2d(2),  # 16
             *cbr(w1, w2),
             nn.MaxPool2d(2),  # 8
@@ -127,11 +152,11 @@ class VerifierNet(nn.Module):
             nn.Dropout(0.1),
             nn.Linear(hidden, len(LABELS)),
         )
-        self.register_buffer("mean", torch.tensor([0.5, 0.5, 0.5]).view(1, 3, 1, 1))
-        self.register_buffer("std", torch.tensor([0.25, 0.25, 0.25]).view(1, 3, 1, 1))
+        self.register_buffer("mean", torch.full((1, cin, 1, 1), 0.5))
+        self.register_buffer("std", torch.full((1, cin, 1, 1), 0.25))
 
     def forward(self, x: torch.Tensor, g: torch.Tensor | None = None) -> torch.Tensor:
-        """(N, 3, crop, crop) float in [0, 1] (and (N, GEOMETRY) box geometry) -> (N, 5) logits."""
+        """(N, 3 or 4, crop, crop) float in [0, 1] (and (N, GEOMETRY) geometry) -> (N, 5) logits."""
         f = self.features((x - self.mean) / self.std).flatten(1)
         if self.geometry:
             f = torch.cat([f, g], dim=1)
@@ -160,7 +185,7 @@ def box_geometry(boxes: np.ndarray, size: int = 224) -> np.ndarray:
 
 
 def to_batch(crops: np.ndarray) -> torch.Tensor:
-    """(N, H, W, 3) uint8 -> (N, 3, H, W) float in [0, 1]."""
+    """(N, H, W, C) uint8 -> (N, C, H, W) float in [0, 1]."""
     return torch.from_numpy(np.ascontiguousarray(crops)).permute(0, 3, 1, 2).float().div_(255.0)
 
 
@@ -217,8 +242,9 @@ class Verifier:
         if len(boxes) == 0:
             return np.zeros((0, len(LABELS)), np.float32)
         g = box_geometry(boxes, rgb.shape[1])
+        side = self.min_side(rgb, camera_height)
         x = to_batch(
-            crop_boxes(rgb, boxes, self.net.crop, self.context, self.min_side(rgb, camera_height))
+            crop_boxes(rgb, boxes, self.net.crop, self.context, side, self.net.box_channel)
         )
         xs, gs = dihedral_views(x, g, self.views)
         logits = self.net(xs, gs if self.net.geometry else None)

@@ -77,6 +77,7 @@ def sample_image(
     mined: np.ndarray | None = None,
     missed: np.ndarray | None = None,
     min_side: float = 0.0,
+    box_channel: bool = False,
 ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """Training crops, labels and box geometry of one image (boxes jittered like a detector's).
 
@@ -133,7 +134,7 @@ def sample_image(
         out_boxes.append(b)
         out_labels.append(0)
     b = np.array(out_boxes, np.float32).reshape(-1, 4)
-    crops = crop_boxes(rgb, b, crop, context, min_side)
+    crops = crop_boxes(rgb, b, crop, context, min_side, box_channel)
     return crops, np.array(out_labels, np.int64), box_geometry(b, size)
 
 
@@ -154,9 +155,11 @@ def augment(
         if mirror:
             c = c[:, ::-1]
         g[i] = turn_geometry(g[i], k, mirror)
-        c = c[..., rng.permutation(3)] if rng.random() < 0.5 else c
-        f = c.astype(np.float32) * rng.uniform(0.75, 1.25) + rng.uniform(-20, 20)
-        out[i] = np.clip(f, 0, 255).astype(np.uint8)
+        rgb = c[..., :3]  # a box channel (box_mask) is turned with the crop, never recoloured
+        rgb = rgb[..., rng.permutation(3)] if rng.random() < 0.5 else rgb
+        f = rgb.astype(np.float32) * rng.uniform(0.75, 1.25) + rng.uniform(-20, 20)
+        out[i, ..., :3] = np.clip(f, 0, 255).astype(np.uint8)
+        out[i, ..., 3:] = c[..., 3:]
     return out, g
 
 
@@ -186,6 +189,7 @@ def build_epoch(
     crop: int = CROP,
     context: float = CONTEXT,
     metric: float = 0.0,
+    box_channel: bool = False,
 ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """Every image's training crops, freshly jittered, with labels and geometry, as arrays."""
     crops, labels, geom = [], [], []
@@ -200,7 +204,7 @@ def build_epoch(
             crop=crop, context=context, bait=np.array(bait, np.float32).reshape(-1, 4),
             mined=np.array(mined, np.float32).reshape(-1, 4),
             missed=np.array(data.records[i].get("missed_boxes", []), np.float32).reshape(-1, 5),
-            min_side=sides[i],
+            min_side=sides[i], box_channel=box_channel,
         )  # fmt: skip
         crops.append(c)
         labels.append(lab)
@@ -263,7 +267,9 @@ def fit(
     while not schedule.done():
         epoch += 1
         if epoch % 2 == 1:  # fresh box jitter every other epoch (the crops take seconds)
-            crops, labels, geom = build_epoch(data, rng, args.crop, args.context, args.metric)
+            crops, labels, geom = build_epoch(
+                data, rng, args.crop, args.context, args.metric, net.box_channel
+            )
         order = rng.permutation(len(labels))
         batch = min(args.batch, len(order))  # a tiny dataset still trains (smoke tests)
         net.train()
@@ -301,9 +307,9 @@ def train(args: argparse.Namespace) -> dict:
     data = load_training_data(args)
     val = load_split(args.val, "test")
     vc, vl, vg = build_epoch(
-        val, np.random.default_rng(12345), args.crop, args.context, args.metric
+        val, np.random.default_rng(12345), args.crop, args.context, args.metric, args.box_channel
     )
-    net = VerifierNet(WIDTHS, geometry=args.geometry, crop=args.crop)
+    net = VerifierNet(WIDTHS, geometry=args.geometry, crop=args.crop, box_channel=args.box_channel)
     t0 = time.monotonic()
     epochs, steps, history = fit(net, data, args, rng)
     minutes = (time.monotonic() - t0) / 60
@@ -314,6 +320,7 @@ def train(args: argparse.Namespace) -> dict:
         "crop": args.crop,
         "context": args.context,
         "metric": args.metric,
+        "box_channel": net.box_channel,
         "labels": list(LABELS),
         "args": json.loads(json.dumps(vars(args), default=str)),
         "data": [str(d) for d in args.data],
@@ -370,6 +377,12 @@ def get_args_parser() -> argparse.ArgumentParser:
         default=0.0,
         help="crop at least this many metres wide (at 3 cm above the table; needs each "
         "image's camera_height), so a crop shows an object's true size (issue 15); 0: off",
+    )
+    p.add_argument(
+        "--box-channel",
+        action="store_true",
+        help="a fourth crop channel holds the detector's box (verifier.box_mask), so its size "
+        "stays readable where the object's edges are faint (issue 15, ninth round)",
     )
     p.add_argument("--no-progress", action="store_true")
     return p

@@ -310,3 +310,37 @@ def test_metric_crops_show_true_size():
     )
     with pytest.raises(ValueError, match="not above the objects"):
         metric_side(0.02, 0.075)
+
+
+def test_the_box_channel_draws_the_box_into_its_crop_and_survives_the_augment(tmp_path):
+    """A faint object's box is still readable: channel 3 is the box at its crop scale, the
+    RGB channels are as without it, the augment turns it with the crop and never recolours
+    it, and a box-channel checkpoint round-trips."""
+    from grasp_detector.verifier import box_mask
+    from grasp_detector.verifier_train import augment
+
+    m = box_mask(8, 2.0, 2.5, 6.0, 4.0)  # 4 px wide, 1.5 px high, half a pixel on top
+    assert m.sum() == pytest.approx(255 * 4 * 1.5, abs=8)
+    assert m[3, 2:6].min() == 255 and m[2, 2:6].max() == 128 and m[:, :2].max() == 0
+    img = np.full((224, 224, 3), 90, np.uint8)  # a box on a bare table: no edge to see
+    box = np.array([[100, 100, 124, 124]], np.float32)
+    (c,) = crop_boxes(img, box, 32, 1.3, 0.0, box_channel=True)
+    assert c.shape == (32, 32, 4)
+    np.testing.assert_array_equal(c[..., :3], crop_boxes(img, box, 32, 1.3)[0])
+    inside = c[..., 3] == 255
+    side = 32 / 1.3  # the box spans 1/1.3 of the crop, centred
+    assert inside.sum() == pytest.approx((side - 2) ** 2, rel=0.15) and inside[16, 16]
+    assert c[0, 0, 3] == 0
+    rng = np.random.default_rng(0)
+    crops = np.repeat(c[None], 16, axis=0)
+    out, _ = augment(crops, np.zeros((16, 4), np.float32), rng)
+    for o in out:  # a centred square box: every dihedral turn leaves the mask as it was
+        np.testing.assert_array_equal(o[..., 3], c[..., 3])
+    net = VerifierNet((8, 16, 16), box_channel=True)
+    meta = {"widths": [8, 16, 16], "box_channel": True, "metric": 0.075}
+    save_verifier(net, tmp_path / "b.pt", meta)
+    v = load_verifier(tmp_path / "b.pt")
+    assert v.net.box_channel and v.net.features[0].in_channels == 4
+    two = np.array([[100, 100, 112, 112], [90, 90, 130, 130.0]])  # both within the 56 px window
+    small, large = v.probabilities(img, two, camera_height=0.3)
+    assert not np.allclose(small, large)  # the same flat table, only the box differs
