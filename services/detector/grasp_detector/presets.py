@@ -16,8 +16,13 @@ from grasp_detector.model import IMAGE_SIZE
 
 
 def to_tensor(rgb: np.ndarray) -> torch.Tensor:
-    """uint8 (H, W, 3) RGB -> float (3, H, W) in [0, 1]."""
-    return torch.from_numpy(np.ascontiguousarray(rgb)).permute(2, 0, 1).float().div_(255.0)
+    """uint8 (H, W, 3) RGB -> float (3, H, W) in [0, 1].
+
+    A read-only frame (one decoded straight from a bus payload) is copied first: torch
+    cannot wrap a read-only array without a warning.
+    """
+    rgb = np.require(rgb, requirements=["C_CONTIGUOUS", "WRITEABLE"])
+    return torch.from_numpy(rgb).permute(2, 0, 1).float().div_(255.0)
 
 
 def check_image(rgb: np.ndarray, size: int = IMAGE_SIZE) -> None:

@@ -40,8 +40,9 @@ VIEWS = 4  # dihedral views a crop is averaged over at test time (detect's tta="
 FX = 202.05
 METRIC_DEPTH = 0.03
 DEFAULT_VERIFIER = WEIGHTS_DIR / "verifier.pt"
-# the served verifiers (several are averaged: VerifierEnsemble); one within the 45-min budget
-DEFAULT_VERIFIERS = (DEFAULT_VERIFIER,)
+# the served verifiers, averaged (VerifierEnsemble): 8 + 7 min, with the 30-min Faster R-CNN
+# the 45-min budget (issue 15, ninth round)
+DEFAULT_VERIFIERS = (DEFAULT_VERIFIER, WEIGHTS_DIR / "verifier2.pt")
 
 
 def metric_side(camera_height: float, metric: float, fx: float = FX) -> float:
@@ -285,11 +286,10 @@ class VerifierEnsemble:
     validation sets (issue 15, fifth round), behind the ``--shadow-negatives`` detector, the
     shipped verifier with one trained on mined mistakes and a wider crop (context 1.8) left
     4 hard-case misses and 11 false positives in 800 unknown-object images, where either
-    alone left 9 / 22 or 4 / 24. Not served by default: trained within the 45-minute budget
-    (sixth round, bf16) it met every hard-case bar on two fresh seeds but made more false
-    positives on unknown objects than the shipped pair (the model card's fifth and sixth rounds),
-    and with metric members it saved one whole object in 3,665 on two more fresh seeds (the
-    seventh and eighth rounds), too little for a third network.
+    alone left 9 / 22 or 4 / 24. Served since the ninth round (DEFAULT_VERIFIERS): two
+    box-channel metric verifiers, 8 + 7 min, missed 2 whole objects of 7,311 and made 22
+    false positives in 2,000 unknown-object images on four development seeds, where the
+    single verifier served before them missed 6 and made 26 (the model card).
     """
 
     members: tuple[Verifier, ...]
