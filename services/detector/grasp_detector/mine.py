@@ -158,14 +158,19 @@ def has_mistake(record: dict) -> bool:
     return bool(record.get("false_boxes")) or bool(record.get("missed_boxes"))
 
 
+def check_subset_free(out: Path) -> None:
+    """FileExistsError if ``out`` already holds a dataset (a subset never overwrites one)."""
+    if (out / "train.json").exists():
+        raise FileExistsError(f"--subset {out} already holds a dataset; remove it or name another")
+
+
 def write_subset(roots: list[Path], out: Path) -> dict:
     """A train-only dataset at ``out`` of the mined images of ``roots`` that hold a mistake.
 
     Every object of those images comes along (the verifier trains on all of them); image
     ids and files are renumbered, the files hard-linked (copied across file systems).
     """
-    if (out / "train.json").exists():
-        raise FileExistsError(f"{out} already holds a dataset; remove it or name another")
+    check_subset_free(out)
     (out / "images").mkdir(parents=True, exist_ok=True)
     images, anns, sources = [], [], []
     categories: list = []
@@ -240,8 +245,11 @@ def main(argv: list[str] | None = None) -> int:
     for d in args.data:
         if not (d / "train.json").is_file() and not (d / "test.json").is_file():
             p.error(f"{d}: no train.json or test.json (make it with python -m grasp_sim.dataset)")
-    if args.subset is not None and (args.subset / "train.json").exists():
-        p.error(f"--subset {args.subset} already holds a dataset; remove it or name another")
+    if args.subset is not None:
+        try:  # before the mining, which takes minutes
+            check_subset_free(args.subset)
+        except FileExistsError as err:
+            p.error(str(err))
     miner = Miner(args.weights, args.verifier)
     for d in args.data:
         print(json.dumps(mine(d, miner, args.min_score, not args.no_progress)), flush=True)
