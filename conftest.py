@@ -1,6 +1,6 @@
-"""Root pytest configuration: the real-router fixtures of grasp_bus.testing for every test."""
+"""Root pytest configuration: the real-router fixtures of grasp_ops.testing for every test."""
 
-pytest_plugins = ["grasp_bus.testing"]
+pytest_plugins = ["grasp_ops.testing"]
 
 
 def pytest_addoption(parser):

@@ -63,7 +63,7 @@ services:
     build: {context: ., dockerfile: services/angle/Dockerfile}
     image: zgrasp/grasp-angle:0.1.0
     # shipped weights by default; mount a folder and pass --weights-rgb/--weights-binary (or
-    # query grasp/angle/v2/reload) to serve others
+    # query grasp/angle/v3/reload) to serve others
     command: []
 
   grasp-planner:

@@ -19,11 +19,11 @@ import numpy as np
 import zenoh
 
 from grasp_bus import keys
-from grasp_bus.client import call_retry
-from grasp_bus.config import make_config
-from grasp_bus.launch import free_port
 from grasp_bus.messages import GraspRequest, GraspResult, ResetRequest, SceneReply
-from grasp_bus.stack import Stack, installed_services
+from grasp_ops.launch import free_port
+from grasp_ops.stack import Stack, installed_services
+from grasp_runtime.client import call_retry
+from grasp_runtime.config import make_config
 
 
 def picks(session: zenoh.Session, seeds: list[int]) -> list[float]:

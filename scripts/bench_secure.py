@@ -35,10 +35,10 @@ def interleaved_detect(certs: Path, n: int) -> dict:
     import zenoh
 
     from grasp_bus import keys
-    from grasp_bus.client import call_retry
-    from grasp_bus.config import make_config
-    from grasp_bus.launch import start_router, start_service
     from grasp_bus.messages import CaptureRequest, DetectReply, DetectRequest, Frame
+    from grasp_ops.launch import start_router, start_service
+    from grasp_runtime.client import call_retry
+    from grasp_runtime.config import make_config
 
     tmp = tempfile.mkdtemp(prefix="grasp-secure-detect-")
     procs, sessions, out = [], {}, {}

@@ -27,8 +27,8 @@ PY=${PYTHON:-python3.11}
 command -v "$PY" >/dev/null 2>&1 || PY=python3
 [ -x .venv/bin/python ] || "$PY" -m venv .venv
 
-services=(services/bus services/robotics services/sim services/operator)
-for s in services/detector services/angle services/planner; do
+services=(services/bus services/runtime services/ops services/robotics services/sim services/operator)
+for s in services/detector services/detector-train services/angle services/planner; do
   [ -f "$s/pyproject.toml" ] && services+=("$s")
 done
 stamp=.venv/.zgrasp-stamp
@@ -51,6 +51,6 @@ if [ "$(cat "$stamp" 2>/dev/null)" != "$want" ]; then
   editable=()
   for s in "${services[@]}"; do editable+=(-e "$s"); done
   quiet .venv/bin/python -m pip install --no-deps "${editable[@]}"
-  .venv/bin/python -c "import grasp_bus, grasp_robotics, grasp_sim, grasp_operator, torch, mujoco, zenoh"
+  .venv/bin/python -c "import grasp_bus, grasp_runtime, grasp_ops, grasp_robotics, grasp_sim, grasp_operator, torch, mujoco, zenoh"
   echo "$want" > "$stamp"
 fi

@@ -12,9 +12,6 @@ import tempfile
 import zenoh
 
 from grasp_bus import keys
-from grasp_bus.client import call_retry
-from grasp_bus.config import make_config
-from grasp_bus.launch import free_port
 from grasp_bus.messages import (
     GRIPPER_NAMES,
     OBJECT_NAMES,
@@ -23,7 +20,10 @@ from grasp_bus.messages import (
     ResetRequest,
     SceneReply,
 )
-from grasp_bus.stack import Stack, installed_services
+from grasp_ops.launch import free_port
+from grasp_ops.stack import Stack, installed_services
+from grasp_runtime.client import call_retry
+from grasp_runtime.config import make_config
 
 
 def main() -> int:

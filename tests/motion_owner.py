@@ -10,13 +10,13 @@ import numpy as np
 import zenoh
 
 from grasp_bus import keys
-from grasp_bus.client import call_retry
-from grasp_bus.config import make_config
 from grasp_bus.errors import BusError
 from grasp_bus.messages import CaptureRequest, ExecuteRequest, Frame, RobotDescription
-from grasp_bus.motion import MotionCaller
-from grasp_bus.presence import declare_client_token
 from grasp_robotics.kinematics import min_jerk
+from grasp_runtime.client import call_retry
+from grasp_runtime.config import make_config
+from grasp_runtime.motion import MotionCaller
+from grasp_runtime.presence import declare_client_token
 
 
 def main() -> int:

@@ -1,6 +1,6 @@
 """The whole stack for integration tests: a router and the five services on their own port.
 
-Every process is started through grasp_bus.launch (the launcher grasp-stack uses too) and
+Every process is started through grasp_ops.launch (the launcher grasp-stack uses too) and
 stopped by its own pid; a frozen one is resumed first so that it can be stopped.
 """
 
@@ -16,9 +16,6 @@ import numpy as np
 import zenoh
 
 from grasp_bus import keys
-from grasp_bus.client import call_retry
-from grasp_bus.config import make_config
-from grasp_bus.launch import Proc, start_router, start_service
 from grasp_bus.messages import (
     GraspRequest,
     GraspResult,
@@ -29,6 +26,9 @@ from grasp_bus.messages import (
     StateRequest,
     TruthReply,
 )
+from grasp_ops.launch import Proc, start_router, start_service
+from grasp_runtime.client import call_retry
+from grasp_runtime.config import make_config
 
 PY = sys.executable
 PICK_TIMEOUT = 60

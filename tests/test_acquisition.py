@@ -16,7 +16,6 @@ import pytest
 from stacks import LocalStack
 
 from grasp_bus import keys
-from grasp_bus.client import call
 from grasp_bus.messages import (
     AngleReply,
     AngleRequest,
@@ -26,6 +25,7 @@ from grasp_bus.messages import (
     WeightsReply,
     WeightsRequest,
 )
+from grasp_runtime.client import call
 
 
 @pytest.fixture(scope="module")

@@ -20,7 +20,7 @@ from selenium.webdriver.chrome.service import Service as ChromeService
 from selenium.webdriver.common.by import By
 from stacks import LocalStack
 
-from grasp_bus.launch import Proc, free_port, wait_port
+from grasp_ops.launch import Proc, free_port, wait_port
 
 ROOT = Path(__file__).parents[1]
 CHROMIUM = shutil.which("chromium") or "/usr/bin/chromium"

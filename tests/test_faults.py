@@ -19,8 +19,6 @@ import zenoh
 from stacks import LocalStack
 
 from grasp_bus import keys
-from grasp_bus.client import call, call_retry
-from grasp_bus.config import make_config
 from grasp_bus.errors import BusError, ErrorCode
 from grasp_bus.messages import (
     CaptureRequest,
@@ -36,7 +34,9 @@ from grasp_bus.messages import (
     SceneReply,
     decode,
 )
-from grasp_bus.testing import Proc, start_router, start_service
+from grasp_ops.testing import Proc, start_router, start_service
+from grasp_runtime.client import call, call_retry
+from grasp_runtime.config import make_config
 
 PY = sys.executable
 OWNER = os.path.join(os.path.dirname(__file__), "motion_owner.py")
@@ -172,10 +172,10 @@ def test_router_killed_mid_motion_stops_the_arm_and_the_sim_rejoins(rt_sim, tmp_
     time.sleep(2.0)
     port = int(endpoint.rsplit(":", 1)[1])
     new_router = Proc(
-        [PY, "-m", "grasp_bus.router", "-l", endpoint], log_path=str(tmp_path / "router2.log")
+        [PY, "-m", "grasp_ops.router", "-l", endpoint], log_path=str(tmp_path / "router2.log")
     )
     try:
-        from grasp_bus.testing import wait_port
+        from grasp_ops.testing import wait_port
 
         wait_port(port)
         after = None

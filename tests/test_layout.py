@@ -12,6 +12,9 @@ import pytest
 ROOT = Path(__file__).resolve().parents[1]
 PACKAGES = sorted(p for p in ROOT.glob("services/*/grasp_*") if (p / "__init__.py").is_file())
 SERVICES = {"grasp_sim", "grasp_detector", "grasp_angle", "grasp_planner", "grasp_operator"}
+# Packages that are not services but build one: the detector's training and evaluation
+# package trains the served detector on the sim's data (it is never installed in an image).
+MAY_IMPORT = {"grasp_detector_train": {"grasp_detector", "grasp_sim"}}
 
 
 def module_imports(path: Path) -> set[str]:
@@ -85,20 +88,19 @@ def test_no_service_imports_another_at_module_level(pkg):
     for path in pkg.rglob("*.py"):
         for mod in module_imports(path):
             top = mod.split(".")[0]
-            if top in SERVICES and top != pkg.name:
+            if top in SERVICES and top != pkg.name and top not in MAY_IMPORT.get(pkg.name, ()):
                 bad.append(f"{path.relative_to(ROOT)} imports {mod}")
     assert not bad, "\n".join(sorted(set(bad)))
 
 
-def test_the_contract_loads_without_torch_cv2_or_mujoco():
+def test_the_contract_loads_without_zenoh_torch_cv2_or_mujoco():
     pkg = ROOT / "services/bus/grasp_bus"
     mods = sorted(dotted(pkg, p) for p in pkg.rglob("*.py"))
-    mods = [m for m in mods if m != "grasp_bus.testing"]
     assert "grasp_bus.messages.core" in mods
     code = (
         "import importlib, sys\n"
         f"for m in {mods!r}: importlib.import_module(m)\n"
-        "print(sorted(m for m in ('torch', 'cv2', 'mujoco') if m in sys.modules))"
+        "print(sorted(m for m in ('torch', 'cv2', 'mujoco', 'zenoh') if m in sys.modules))"
     )
     r = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=60)
     assert r.returncode == 0, r.stderr

@@ -23,8 +23,6 @@ import pytest
 import zenoh
 
 from grasp_bus import keys
-from grasp_bus.client import call_retry, wait_alive
-from grasp_bus.config import make_config
 from grasp_bus.messages import (
     CaptureRequest,
     Frame,
@@ -35,8 +33,10 @@ from grasp_bus.messages import (
     StateRequest,
     decode,
 )
-from grasp_bus.testing import Proc, free_port, start_service, wait_port
 from grasp_operator.netns import NetnsLink, available
+from grasp_ops.testing import Proc, free_port, start_service, wait_port
+from grasp_runtime.client import call_retry, wait_alive
+from grasp_runtime.config import make_config
 
 PY = sys.executable
 CUT_S = 3.0  # how long the link stays down
@@ -135,7 +135,7 @@ class NetStack:
             self.endpoint = f"tcp/127.0.0.1:{port}"
             self.far_endpoint = f"tcp/{self.link.host_addr}:{port}"
             self.procs["router"] = Proc(
-                [PY, "-m", "grasp_bus.router", "-l", self.endpoint, "-l", self.far_endpoint],
+                [PY, "-m", "grasp_ops.router", "-l", self.endpoint, "-l", self.far_endpoint],
                 log_path=os.path.join(self.tmp, "router.log"),
             )
             wait_port(port)

@@ -13,7 +13,6 @@ import pytest
 from stacks import PICK_TIMEOUT, LocalStack
 
 from grasp_bus import keys
-from grasp_bus.client import call, call_retry
 from grasp_bus.errors import BusError, ErrorCode
 from grasp_bus.messages import (
     GraspRequest,
@@ -22,6 +21,7 @@ from grasp_bus.messages import (
     RobotDescription,
     decode,
 )
+from grasp_runtime.client import call, call_retry
 
 DETECTOR = os.environ.get("GRASP_TEST_DETECTOR", "faster-rcnn")  # the default detector
 

@@ -36,10 +36,10 @@ from hypothesis import strategies as st
 
 from grasp_bus import keys, limits
 from grasp_bus import messages as m
-from grasp_bus.client import call, call_retry
-from grasp_bus.config import make_config
 from grasp_bus.errors import BusError, ErrorCode
-from grasp_bus.testing import start_router, start_service
+from grasp_ops.testing import start_router, start_service
+from grasp_runtime.client import call, call_retry
+from grasp_runtime.config import make_config
 
 os.environ.setdefault("MUJOCO_GL", "egl")
 
@@ -249,7 +249,7 @@ class PropStack:
                 time.sleep(0.05)
         finally:
             sub.undeclare()
-        assert box, "no RobotState on grasp/sim/v2/state within 10 s"
+        assert box, "no RobotState on grasp/sim/v3/state within 10 s"
         return box[-1]
 
     def arm_q(self) -> list[float]:
@@ -573,12 +573,12 @@ MALFORMED_OWNER = st.one_of(
     st.text(max_size=40).filter(lambda k: not well_formed_owner(k)),
     st.sampled_from(
         [
-            "grasp/sim/v2/alive/*",
-            "grasp/sim/v2/alive",
-            "grasp/sim/v2/alive/a/b",
-            "grasp/sim/v2/dead/x",
+            "grasp/sim/v3/alive/*",
+            "grasp/sim/v3/alive",
+            "grasp/sim/v3/alive/a/b",
+            "grasp/sim/v3/dead/x",
             "grasps/sim/v2/alive/x",
-            "grasp/sim/v2/alive/**",
+            "grasp/sim/v3/alive/**",
         ]
     ),
 )

@@ -13,10 +13,10 @@ from mcap.reader import make_reader
 from stacks import LocalStack
 
 from grasp_bus import keys
-from grasp_bus.config import make_config
-from grasp_bus.launch import Proc, start_router
 from grasp_bus.messages import GraspResult, Tap, decode
 from grasp_operator.replay import raw_messages
+from grasp_ops.launch import Proc, start_router
+from grasp_runtime.config import make_config
 
 PY = sys.executable
 
@@ -59,27 +59,27 @@ def test_a_recorded_pick_has_every_channel_and_foxglove_schemas(recording):
         chans = {c.topic: summary.schemas[c.schema_id].name for c in summary.channels.values()}
         counts = summary.statistics.channel_message_counts
         by_topic = {c.topic: counts.get(cid, 0) for cid, c in summary.channels.items()}
-    assert chans[keys.SIM_FRAME] == "grasp.v2.Frame" and by_topic[keys.SIM_FRAME] > 10
-    assert chans[keys.SIM_STATE] == "grasp.v2.RobotState"
+    assert chans[keys.SIM_FRAME] == "grasp.v3.Frame" and by_topic[keys.SIM_FRAME] > 10
+    assert chans[keys.SIM_STATE] == "grasp.v3.RobotState"
     for tapped in (
-        "grasp/sim/v2/tap/execute",
-        "grasp/sim/v2/tap/gripper",
-        "grasp/planner/v2/tap/grasp",
-        "grasp/detector/v2/tap/detect",
-        "grasp/angle/v2/tap/estimate",
+        "grasp/sim/v3/tap/execute",
+        "grasp/sim/v3/tap/gripper",
+        "grasp/planner/v3/tap/grasp",
+        "grasp/detector/v3/tap/detect",
+        "grasp/angle/v3/tap/estimate",
     ):
-        assert chans.get(tapped) == "grasp.v2.Tap", (tapped, sorted(chans))
-    assert chans[keys.PLANNER_PROGRESS] == "grasp.v2.PickProgress"
+        assert chans.get(tapped) == "grasp.v3.Tap", (tapped, sorted(chans))
+    assert chans[keys.PLANNER_PROGRESS] == "grasp.v3.PickProgress"
     assert chans["/camera"] == "foxglove.RawImage" and by_topic["/camera"] > 10
     assert chans["/detections"] == "foxglove.ImageAnnotations" and by_topic["/detections"] >= 2
     assert chans["/joints"] == "zgrasp.JointState" and "/liveliness" in chans
     assert chans["/tf"] == "foxglove.FrameTransforms" and by_topic["/tf"] > 5
     picks = [
-        decode(d, Tap) for _, _, _, d in raw_messages(recording, {"grasp/planner/v2/tap/grasp"})
+        decode(d, Tap) for _, _, _, d in raw_messages(recording, {"grasp/planner/v3/tap/grasp"})
     ]
     result = decode(picks[-1].reply, GraspResult)
     assert result.success and result.object == "parallelepiped"
-    moves = list(raw_messages(recording, {"grasp/sim/v2/tap/execute"}))
+    moves = list(raw_messages(recording, {"grasp/sim/v3/tap/execute"}))
     assert len(moves) >= 3  # observe/refine looks, approach, lift: every trajectory sent
 
 
@@ -115,7 +115,7 @@ def test_replay_gives_byte_identical_frames(recording, tmp_path):
                 time.sleep(0.05)
             sub.undeclare()
         assert [g for g, _ in got] == recorded
-        assert {e for _, e in got} == {"application/msgpack;grasp.v2.Frame"}
+        assert {e for _, e in got} == {"application/msgpack;grasp.v3.Frame"}
     finally:
         router.stop()
 
@@ -158,7 +158,7 @@ def test_grasp_view_serves_the_bus_to_foxglove_clients(stack, tmp_path):
 
     from websockets.sync.client import connect
 
-    from grasp_bus.launch import free_port, wait_port
+    from grasp_ops.launch import free_port, wait_port
 
     port = free_port()
     view = Proc(
@@ -188,7 +188,7 @@ def test_grasp_view_serves_the_bus_to_foxglove_clients(stack, tmp_path):
                 if isinstance(m, str) and json.loads(m).get("op") == "advertise":
                     chans |= {c["topic"]: c for c in json.loads(m)["channels"]}
             assert chans["/camera"]["schemaName"] == "foxglove.RawImage", chans.keys()
-            assert chans[keys.SIM_FRAME]["schemaName"] == "grasp.v2.Frame"
+            assert chans[keys.SIM_FRAME]["schemaName"] == "grasp.v3.Frame"
             sub = {
                 "op": "subscribe",
                 "subscriptions": [{"id": 1, "channelId": chans["/camera"]["id"]}],

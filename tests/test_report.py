@@ -16,7 +16,7 @@ def test_quick_report_puts_the_paper_beside_our_measurements(tmp_path):
     assert r.returncode == 0, r.stderr[-2000:]
     page = (out / "report.md").read_text()
     for paper, ours in (
-        ("| Classification accuracy | 100% |", "python -m grasp_detector.evaluate"),
+        ("| Classification accuracy | 100% |", "python -m grasp_detector_train.evaluate"),
         ("| Angle mean abs. error (RGB net) | 0.769 deg |", "python -m grasp_angle.evaluate"),
         ("| Detection speed | 5 fps (GTX 960M) |", "fps ("),
         ("| Pick success (all objects and grippers) |", "bench pick"),

@@ -16,9 +16,7 @@ import pytest
 import zenoh
 from stacks import LocalStack
 
-from grasp_bus import keys, security
-from grasp_bus.client import call, call_retry
-from grasp_bus.config import make_config
+from grasp_bus import keys
 from grasp_bus.errors import BusError, ErrorCode
 from grasp_bus.messages import (
     ExecuteRequest,
@@ -29,10 +27,13 @@ from grasp_bus.messages import (
     StopReply,
     StopRequest,
 )
-from grasp_bus.motion import MotionCaller
-from grasp_bus.presence import declare_client_token
 from grasp_operator.certs import make_certs
 from grasp_robotics.kinematics import min_jerk
+from grasp_runtime import security
+from grasp_runtime.client import call, call_retry
+from grasp_runtime.config import make_config
+from grasp_runtime.motion import MotionCaller
+from grasp_runtime.presence import declare_client_token
 
 
 @pytest.fixture(scope="module")
@@ -164,7 +165,7 @@ def test_an_impostor_detector_is_never_asked_and_its_token_is_refused(stack):
         assert (
             keys.alive("detector", "fake") not in seen and keys.alive("planner", "fake") not in seen
         )
-        assert any(k.startswith("grasp/detector/v2/alive/") for k in seen)
+        assert any(k.startswith("grasp/detector/v3/alive/") for k in seen)
         stack.reset(4300)
         res = stack.pick("toroid", place_back=False)
         assert res.success, res.error
@@ -214,13 +215,13 @@ def test_the_committed_rules_are_the_generated_ones():
     path = Path(__file__).parents[1] / "docs" / "access_control.json5"
     assert json.loads(path.read_text()) == security.access_control(), (
         "docs/access_control.json5 is stale: regenerate it with "
-        "`python -m grasp_bus.security > docs/access_control.json5`"
+        "`python -m grasp_runtime.security > docs/access_control.json5`"
     )
 
 
 def test_the_official_routers_secure_config_serves_tls_clients(certs, tmp_path):
     """zenohd.json5 (docker-compose.secure.yml) is a config zenoh accepts, with the rules on."""
-    from grasp_bus.launch import free_port
+    from grasp_ops.launch import free_port
 
     port = free_port()
     text = (certs / "zenohd.json5").read_text().replace("/certs/", f"{certs}/")

@@ -8,7 +8,6 @@ import numpy as np
 import pytest
 
 from grasp_bus import keys
-from grasp_bus.client import call, call_retry
 from grasp_bus.errors import BusError, ErrorCode
 from grasp_bus.messages import (
     CaptureRequest,
@@ -25,11 +24,12 @@ from grasp_bus.messages import (
     TruthReply,
     decode,
 )
-from grasp_bus.motion import MotionCaller
-from grasp_bus.presence import declare_client_token
-from grasp_bus.testing import start_service
+from grasp_ops.testing import start_service
 from grasp_robotics.images import image_to_array
 from grasp_robotics.kinematics import min_jerk
+from grasp_runtime.client import call, call_retry
+from grasp_runtime.motion import MotionCaller
+from grasp_runtime.presence import declare_client_token
 
 ARM = ["shoulder", "elbow", "lift", "wrist"]
 
@@ -141,7 +141,7 @@ def _raw_execute(points, dt=0.01):
     "key,payload,code,text",
     [
         (keys.SIM_EXECUTE, b"\xa5hello", ErrorCode.BAD_REQUEST, "not a valid ExecuteRequest"),
-        (keys.key("sim", "execute", "v0"), None, ErrorCode.VERSION_MISMATCH, "speaks v2"),
+        (keys.key("sim", "execute", "v0"), None, ErrorCode.VERSION_MISMATCH, "speaks v3"),
         (
             keys.SIM_RESET,
             msgspec.msgpack.encode({"seed": 1, "objects": ["banana"]}),
@@ -271,10 +271,10 @@ def test_every_put_and_reply_names_its_message_type(sim, session):
     sub.undeclare()
     sub2.undeclare()
     assert got == {
-        "frame": "application/msgpack;grasp.v2.Frame",
-        "state": "application/msgpack;grasp.v2.RobotState",
+        "frame": "application/msgpack;grasp.v3.Frame",
+        "state": "application/msgpack;grasp.v3.RobotState",
     }
     ok = [r.ok for r in session.get(keys.SIM_STATE, timeout=5) if r.ok]
-    assert ok and str(ok[0].encoding) == "application/msgpack;grasp.v2.RobotState"
+    assert ok and str(ok[0].encoding) == "application/msgpack;grasp.v3.RobotState"
     err = [r.err for r in session.get(keys.key("sim", "nonsense"), timeout=5) if r.err]
-    assert err and str(err[0].encoding) == "application/msgpack;grasp.v2.ErrorReply"
+    assert err and str(err[0].encoding) == "application/msgpack;grasp.v3.ErrorReply"

@@ -11,7 +11,7 @@ import time
 import cv2
 import pytest
 
-from grasp_bus.testing import free_port
+from grasp_ops.testing import free_port
 
 PY = sys.executable
 
@@ -59,7 +59,7 @@ def test_stack_then_runs_cli_and_leaves_no_process(tmp_path):
         f"{PY} -m grasp_operator snapshot {out}"
     )
     r = subprocess.run(
-        [PY, "-m", "grasp_bus.stack", "-l", endpoint, "--services", "sim", "--then", cmd],
+        [PY, "-m", "grasp_ops.stack", "-l", endpoint, "--services", "sim", "--then", cmd],
         capture_output=True,
         text=True,
         timeout=180,
@@ -78,7 +78,7 @@ def test_stack_stops_everything_on_sigterm(tmp_path):
     endpoint = f"tcp/127.0.0.1:{free_port()}"
     log = open(tmp_path / "stack.log", "w+")  # noqa: SIM115 (closed in finally)
     proc = subprocess.Popen(
-        [PY, "-m", "grasp_bus.stack", "-l", endpoint, "--services", "sim"],
+        [PY, "-m", "grasp_ops.stack", "-l", endpoint, "--services", "sim"],
         stdout=log,
         stderr=subprocess.STDOUT,
         start_new_session=True,
@@ -140,7 +140,7 @@ def test_stack_heals_a_crash_a_hang_and_a_dead_router(tmp_path):
     path = tmp_path / "stack.log"
     log = open(path, "w+")  # noqa: SIM115 (closed in finally)
     proc = subprocess.Popen(
-        [PY, "-m", "grasp_bus.stack", "-l", endpoint, "--services", "sim", "--hung-after", "3"],
+        [PY, "-m", "grasp_ops.stack", "-l", endpoint, "--services", "sim", "--hung-after", "3"],
         stdout=log,
         stderr=subprocess.STDOUT,
         start_new_session=True,
@@ -190,7 +190,7 @@ def test_stack_heals_a_crash_a_hang_and_a_dead_router(tmp_path):
 
 
 def test_every_service_exits_within_2_s_of_sigterm_even_without_its_router(tmp_path):
-    from grasp_bus.testing import start_router, start_service
+    from grasp_ops.testing import start_router, start_service
 
     endpoint, router = start_router(str(tmp_path / "router.log"))
     specs = [

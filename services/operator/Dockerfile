@@ -5,13 +5,15 @@ ARG BASE_IMAGE=zgrasp/base:0.1.0
 FROM ${BASE_IMAGE}
 ENV GRASP_ZENOH_CONNECT=tcp/zenoh:7447
 COPY services/bus /app/services/bus
+COPY services/runtime /app/services/runtime
+COPY services/ops /app/services/ops
 COPY services/robotics /app/services/robotics
 COPY services/operator /app/services/operator
 # grasp retrain-angle runs grasp_angle.train (torch is in the base layer already)
 COPY services/angle /app/services/angle
 # each package with the dependencies its own pyproject declares (already in the base layer),
 # pinned by requirements.txt; built with the base layer's setuptools (no index needed)
-RUN pip install --no-build-isolation -c /opt/requirements.txt /app/services/bus /app/services/robotics /app/services/angle /app/services/operator && rm -rf /app/services/*/build
+RUN pip install --no-build-isolation -c /opt/requirements.txt /app/services/bus /app/services/runtime /app/services/ops /app/services/robotics /app/services/angle /app/services/operator && rm -rf /app/services/*/build
 USER grasp
 WORKDIR /work
 ENTRYPOINT ["grasp"]

@@ -5,12 +5,14 @@ ARG BASE_IMAGE=zgrasp/base:0.1.0
 FROM ${BASE_IMAGE}
 ENV GRASP_ZENOH_CONNECT=tcp/zenoh:7447
 COPY services/bus /app/services/bus
+COPY services/runtime /app/services/runtime
+COPY services/ops /app/services/ops
 COPY services/robotics /app/services/robotics
 COPY services/sim /app/services/sim
 # each package with the dependencies its own pyproject declares (already in the base layer),
 # pinned by requirements.txt; built with the base layer's setuptools (no index needed)
-RUN pip install --no-build-isolation -c /opt/requirements.txt /app/services/bus /app/services/robotics /app/services/sim && rm -rf /app/services/*/build
+RUN pip install --no-build-isolation -c /opt/requirements.txt /app/services/bus /app/services/runtime /app/services/ops /app/services/robotics /app/services/sim && rm -rf /app/services/*/build
 USER grasp
 HEALTHCHECK --interval=10s --timeout=8s --start-period=60s --retries=3 \
-  CMD ["python", "-m", "grasp_bus.healthcheck", "sim"]
+  CMD ["python", "-m", "grasp_ops.healthcheck", "sim"]
 ENTRYPOINT ["grasp-sim"]

@@ -17,12 +17,12 @@ import numpy as np
 import zenoh
 
 from grasp_bus import keys
-from grasp_bus.client import call, call_retry
-from grasp_bus.config import make_config
-from grasp_bus.launch import Proc, start_router, start_service
 from grasp_bus.messages import AngleReply, AngleRequest, Image
-from grasp_bus.report import print_report
+from grasp_ops.launch import Proc, start_router, start_service
 from grasp_robotics.crops import CROP_SIZE, binarize
+from grasp_runtime.client import call, call_retry
+from grasp_runtime.config import make_config
+from grasp_runtime.report import print_report
 
 
 def synthetic_crop(angle_deg: float, size: int = CROP_SIZE) -> np.ndarray:

@@ -30,8 +30,8 @@ from grasp_bus.messages import (
     WeightsReply,
     WeightsRequest,
 )
-from grasp_bus.server import Handler, Service
 from grasp_robotics.images import image_to_array
+from grasp_runtime.server import Handler, Service
 
 log = logging.getLogger("grasp-angle")
 
@@ -131,7 +131,7 @@ class AngleEstimator:
 
 
 class AngleService:
-    """Serve an AngleEstimator under grasp/angle/v2/ (estimate, reload)."""
+    """Serve an AngleEstimator under grasp/angle/v3/ (estimate, reload)."""
 
     def __init__(
         self,

@@ -5,7 +5,6 @@ import pytest
 
 from grasp_angle.bench import synthetic_crop
 from grasp_bus import keys
-from grasp_bus.client import call, call_retry
 from grasp_bus.errors import BusError, ErrorCode
 from grasp_bus.messages import (
     AngleReply,
@@ -15,8 +14,9 @@ from grasp_bus.messages import (
     ReloadRequest,
     encode,
 )
-from grasp_bus.testing import start_service
+from grasp_ops.testing import start_service
 from grasp_robotics.crops import binarize
+from grasp_runtime.client import call, call_retry
 
 
 @pytest.fixture(scope="module")

@@ -7,7 +7,7 @@ not speak with an error reply that names both versions.
 from __future__ import annotations
 
 PREFIX = "grasp"
-VERSION = "v2"
+VERSION = "v3"
 
 # Every zgrasp service, declared once, in start order: name -> the module its process runs
 # (``python -m``). grasp-stack, ``grasp status``, the tests and the benches derive from it.
@@ -119,7 +119,7 @@ PLANNER_GRASP = key("planner", "grasp")
 PLANNER_PROGRESS = key("planner", "progress")  # PickProgress puts: each stage as it starts and ends
 
 # Queries whose request and reply each service also publishes (``Tap`` on
-# grasp/<svc>/v2/tap/<resource>) so recordings see them; True = the request carries an image
+# grasp/<svc>/v3/tap/<resource>) so recordings see them; True = the request carries an image
 # and is left out of the tap.
 TAPPED: dict[tuple[str, str], bool] = {
     ("sim", "execute"): False,
@@ -138,5 +138,5 @@ def tap(service: str, resource: str = "*") -> str:
     return key(service, f"tap/{resource}")
 
 
-# Every service answers this (grasp_bus.server); the supervisor and ``grasp status`` use it.
+# Every service answers this (grasp_runtime.server); the supervisor and ``grasp status`` use it.
 HEALTH = "health"

@@ -24,10 +24,10 @@ from grasp_bus.messages import (
 
 
 def test_keys_are_versioned_and_parse():
-    assert keys.SIM_FRAME == "grasp/sim/v2/frame"
-    assert keys.parse("grasp/detector/v2/detect") == ("detector", "v2", "detect")
-    assert keys.alive("sim") == "grasp/sim/v2/alive/**"
-    assert keys.alive("sim", "abc") == "grasp/sim/v2/alive/abc"
+    assert keys.SIM_FRAME == "grasp/sim/v3/frame"
+    assert keys.parse("grasp/detector/v3/detect") == ("detector", "v3", "detect")
+    assert keys.alive("sim") == "grasp/sim/v3/alive/**"
+    assert keys.alive("sim", "abc") == "grasp/sim/v3/alive/abc"
     with pytest.raises(ValueError, match="not of the form"):
         keys.parse("other/sim/v2")
 
@@ -70,7 +70,7 @@ def test_image_byte_count_must_match_size():
 
 
 def test_trajectory_validation():
-    lease = {"owner": ["grasp/planner/v2/alive/abc"], "motion_id": "m1"}
+    lease = {"owner": ["grasp/planner/v3/alive/abc"], "motion_id": "m1"}
     ok = ExecuteRequest(points=[[0.0, 0.0, 0.0, 0.0]], dt=0.01, **lease)
     assert decode(encode(ok), ExecuteRequest).points == [[0.0, 0.0, 0.0, 0.0]]
     for bad, msg in [

@@ -118,7 +118,7 @@ class FasterRCNNDetector:
     def network_output(self, rgb: np.ndarray) -> dict[str, np.ndarray]:
         """The Faster R-CNN's raw boxes over its views, mapped back to the frame, unverified.
 
-        The caller holds the lock and inference mode (raw(), grasp_detector.mine).
+        The caller holds the lock and inference mode (raw(), grasp_detector_train.mine).
         """
         from grasp_detector.presets import eval_preset
 

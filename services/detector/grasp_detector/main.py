@@ -5,9 +5,6 @@ from __future__ import annotations
 import argparse
 import logging
 
-from grasp_bus.config import add_zenoh_args, config_from_args
-from grasp_bus.logs import setup_logging
-from grasp_bus.server import serve_until_signal
 from grasp_detector.detect import (
     DEFAULT_SCORE_THRESHOLD,
     MODELS,
@@ -15,6 +12,9 @@ from grasp_detector.detect import (
     FasterRCNNDetector,
     add_verifier_arg,
 )
+from grasp_runtime.config import add_zenoh_args, config_from_args
+from grasp_runtime.logs import setup_logging
+from grasp_runtime.server import serve_until_signal
 
 log = logging.getLogger("grasp-detector")
 
@@ -39,7 +39,7 @@ def build_parser() -> argparse.ArgumentParser:
         "--stream",
         action=argparse.BooleanOptionalAction,
         default=False,
-        help="also detect on grasp/sim/v2/frame and publish on grasp/detector/v2/detections "
+        help="also detect on grasp/sim/v3/frame and publish on grasp/detector/v3/detections "
         "(off by default; detect queries always go first: a frame is skipped while one waits)",
     )
     p.add_argument(

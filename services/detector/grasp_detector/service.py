@@ -1,16 +1,16 @@
 """grasp-detector on the bus: answers detect queries and, in stream mode, detects on frames.
 
-Query ``grasp/detector/v2/detect``: DetectRequest (an rgb8 224x224 or JPEG image) ->
+Query ``grasp/detector/v3/detect``: DetectRequest (an rgb8 224x224 or JPEG image) ->
 DetectReply (class, score, box in pixels, model id, inference time). A wrong size, shape
 or encoding, bytes that do not decode, or an oversized payload get an error reply that
 says which; the service keeps serving.
 
-Stream mode: subscribes to ``grasp/sim/v2/frame`` and publishes a DetectReply per processed
-frame on ``grasp/detector/v2/detections`` (congestion control DROP). Only the latest frame
+Stream mode: subscribes to ``grasp/sim/v3/frame`` and publishes a DetectReply per processed
+frame on ``grasp/detector/v3/detections`` (congestion control DROP). Only the latest frame
 is kept (a one-slot ring, like zenoh.handlers.RingChannel(1)): a frame that arrives while
 the model is busy replaces the waiting one, and a frame older than ``max_frame_age`` is
 dropped, so detections never lag behind a queue. Replicas share the stream: each instance in
-stream mode holds a ``grasp/detector/v2/stream/<instance>`` token and takes the frames whose
+stream mode holds a ``grasp/detector/v3/stream/<instance>`` token and takes the frames whose
 ``seq`` modulo the number of such instances is its rank, so every frame is processed once;
 when one goes, its token goes and the others take its share.
 """
@@ -25,7 +25,7 @@ import uuid
 import numpy as np
 import zenoh
 
-from grasp_bus import keys, publish
+from grasp_bus import keys
 from grasp_bus.errors import BusError, ErrorCode
 from grasp_bus.messages import (
     DetectReply,
@@ -35,10 +35,11 @@ from grasp_bus.messages import (
     decode,
     frame_camera_height,
 )
-from grasp_bus.presence import Presence
-from grasp_bus.server import Handler, Service
 from grasp_detector.detect import Detector
 from grasp_robotics.images import image_to_array
+from grasp_runtime import publish
+from grasp_runtime.presence import Presence
+from grasp_runtime.server import Handler, Service
 
 log = logging.getLogger("grasp-detector")
 

@@ -11,7 +11,7 @@ class and probability as its label and score; background and unknown reject it.
 
 This module is what the service runs: the crop, the network and the rescoring. Its
 checkpoints are read and written by grasp_detector.checkpoint, and it is trained by
-grasp_detector.verifier_train.
+grasp_detector_train.verifier_train.
 """
 
 from __future__ import annotations

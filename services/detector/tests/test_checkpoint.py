@@ -5,8 +5,8 @@ import pytest
 
 from grasp_detector.boxes import iou
 from grasp_detector.detect import FasterRCNNDetector, make_detector
-from grasp_detector.metrics import match
 from grasp_detector.model import CLASSES, DEFAULT_WEIGHTS, WEIGHTS_DIR
+from grasp_detector_train.metrics import match
 
 
 @pytest.fixture(scope="module")
@@ -32,7 +32,7 @@ def served():
 def test_checkpoint_is_small_and_documented(detector):
     assert DEFAULT_WEIGHTS.stat().st_size < 20e6
     meta = detector.meta
-    assert meta["args"]["command"].startswith("python -m grasp_detector.train")
+    assert meta["args"]["command"].startswith("python -m grasp_detector_train.train")
     assert meta["epoch"] >= 1 and "val" in meta["metrics"]
     assert detector.model_id.startswith("faster-rcnn-compact-")
     assert detector.model_id in (WEIGHTS_DIR / "MODEL_CARD.md").read_text()

@@ -6,7 +6,6 @@ import time
 import pytest
 
 from grasp_bus import keys
-from grasp_bus.client import call, call_retry
 from grasp_bus.errors import BusError
 from grasp_bus.messages import (
     CaptureRequest,
@@ -17,7 +16,8 @@ from grasp_bus.messages import (
     SceneReply,
     decode,
 )
-from grasp_bus.testing import start_service
+from grasp_ops.testing import start_service
+from grasp_runtime.client import call, call_retry
 
 OBJECTS = ["cylinder", "parallelepiped", "toroid"]
 

@@ -9,7 +9,6 @@ import pytest
 import zenoh
 
 from grasp_bus import keys
-from grasp_bus.client import call, call_retry
 from grasp_bus.errors import BusError, ErrorCode
 from grasp_bus.messages import (
     CameraModel,
@@ -22,6 +21,7 @@ from grasp_bus.messages import (
     encode,
 )
 from grasp_detector.service import DetectorService, image_array
+from grasp_runtime.client import call, call_retry
 
 RGB = np.random.default_rng(0).integers(0, 255, (224, 224, 3), dtype=np.uint8)
 
@@ -253,7 +253,7 @@ def test_stream_keeps_only_the_latest_frame(router):
     The model is held busy by a gate the test opens, so what happens does not depend on
     how fast anything runs.
     """
-    from grasp_bus.config import make_config
+    from grasp_runtime.config import make_config
 
     with zenoh.open(make_config(connect=[router], connect_timeout=10)) as s:
         gate = threading.Event()

@@ -8,9 +8,9 @@ import pytest
 import torch
 
 from grasp_detector.checkpoint import CheckpointError, load_verifier, save_verifier
-from grasp_detector.engine import DetectionSet, NonFiniteLoss
 from grasp_detector.verifier import CROP, DEFAULT_VERIFIER, LABELS, VerifierNet, crop_boxes, rescore
-from grasp_detector.verifier_train import fit, sample_image
+from grasp_detector_train.engine import DetectionSet, NonFiniteLoss
+from grasp_detector_train.verifier_train import fit, sample_image
 
 
 def test_crop_is_centred_and_black_beyond_the_frame():
@@ -53,7 +53,7 @@ def test_shadow_boxes_join_as_background_and_change_nothing_without_them():
 
 
 def test_mined_false_boxes_join_an_epoch_as_background():
-    from grasp_detector.verifier_train import MINED_REPEATS, build_epoch
+    from grasp_detector_train.verifier_train import MINED_REPEATS, build_epoch
 
     img = np.zeros((224, 224, 3), np.uint8)
     rec = {"false_boxes": [[150.0, 150.0, 190.0, 180.0]]}
@@ -213,7 +213,7 @@ def test_the_geometry_turns_with_its_crop_as_if_the_frame_had_turned(k, flip):
     """augment()'s geometry equals box_geometry of the box the turned frame would have."""
     from grasp_detector.presets import dihedral
     from grasp_detector.verifier import box_geometry
-    from grasp_detector.verifier_train import augment
+    from grasp_detector_train.verifier_train import augment
 
     img = np.zeros((224, 224, 3), np.uint8)
     box = np.array([[30, 50, 80, 70]], np.float32)
@@ -317,7 +317,7 @@ def test_the_box_channel_draws_the_box_into_its_crop_and_survives_the_augment(tm
     RGB channels are as without it, the augment turns it with the crop and never recolours
     it, and a box-channel checkpoint round-trips."""
     from grasp_detector.verifier import box_mask
-    from grasp_detector.verifier_train import augment
+    from grasp_detector_train.verifier_train import augment
 
     m = box_mask(8, 2.0, 2.5, 6.0, 4.0)  # 4 px wide, 1.5 px high, half a pixel on top
     assert m.sum() == pytest.approx(255 * 4 * 1.5, abs=8)

@@ -5,7 +5,7 @@ when the result is no worse than the served model on the same held-out crops.
 
 Each sample is a fresh seeded scene seen from the observation pose: the detector's box of the
 parallelepiped is cropped by grasp_robotics.crops (exactly as the planner crops it for the angle
-service) and labelled with the true angle from the sim (grasp/sim/v2/truth). The folder has
+service) and labelled with the true angle from the sim (grasp/sim/v3/truth). The folder has
 the layout of ``python -m grasp_sim.dataset angle`` (rgb/, binary/, labels.json), so the same
 training command reads either.
 """
@@ -28,7 +28,6 @@ import numpy as np
 import zenoh
 
 from grasp_bus import keys
-from grasp_bus.client import alive_instances, call, call_retry
 from grasp_bus.errors import BusError, ErrorCode
 from grasp_bus.messages import (
     CaptureRequest,
@@ -45,6 +44,7 @@ from grasp_bus.messages import (
 )
 from grasp_robotics.crops import binarize, image_angle_deg, square_crop
 from grasp_robotics.images import image_to_array
+from grasp_runtime.client import alive_instances, call, call_retry
 
 # Peak learning rate of retrain-angle's fine-tune. The served model is already within about
 # 0.3 deg on acquired crops, and 5e-4 (the first default) moved it away: on 300 fresh crops
@@ -195,7 +195,7 @@ def retrain(
 ) -> dict:
     """Fine-tune the served angle network on acquired crops; hot-reload it if it is no worse.
 
-    The served checkpoint comes over the bus (grasp/angle/v2/weights). Training starts from
+    The served checkpoint comes over the bus (grasp/angle/v3/weights). Training starts from
     it (``--from-scratch`` trains a fresh network instead), optionally with other datasets
     mixed in (``--mix``), and keeps its last epoch. The result is accepted only if its MAE on
     the acquired test crops is at most the served model's on the same crops (and at most

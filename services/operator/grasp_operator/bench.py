@@ -16,9 +16,7 @@ import tempfile
 import numpy as np
 import zenoh
 
-from grasp_bus import keys, security
-from grasp_bus.client import alive_instances, call_retry
-from grasp_bus.config import DEFAULT_ENDPOINT, make_config
+from grasp_bus import keys
 from grasp_bus.errors import BusError
 from grasp_bus.messages import (
     GRIPPER_NAMES,
@@ -31,6 +29,9 @@ from grasp_bus.messages import (
     TruthReply,
 )
 from grasp_robotics.grasping import SUCCESS_RISE
+from grasp_runtime import security
+from grasp_runtime.client import alive_instances, call_retry
+from grasp_runtime.config import DEFAULT_ENDPOINT, make_config
 
 OBJECTS = OBJECT_NAMES
 GRIPPERS = GRIPPER_NAMES
@@ -123,8 +124,8 @@ def _traffic(by_object: dict[str, list[dict[str, int]]]) -> dict:
 
 def bench_pick(args: argparse.Namespace) -> dict:
     """Run the benchmark against a live stack, or a local one it starts and stops."""
-    from grasp_bus.launch import free_port
-    from grasp_bus.stack import Stack, installed_services
+    from grasp_ops.launch import free_port
+    from grasp_ops.stack import Stack, installed_services
 
     secure = security.secure_dir(args.secure)
     default = security.DEFAULT_SECURE_ENDPOINT if secure else DEFAULT_ENDPOINT

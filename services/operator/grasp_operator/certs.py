@@ -7,11 +7,11 @@ What it writes (keys and passwords 0600, the directory 0700):
   which the router's access control matches) and its EC P-256 private key;
 - ``<name>.password``: the identity's password for Zenoh's user/password authentication;
 - ``usrpwd.txt``: the router's user:password dictionary;
-- ``access_control.json5``: the router's rules, generated from grasp_bus.security;
+- ``access_control.json5``: the router's rules, generated from grasp_runtime.security;
 - ``zenohd.json5`` (0600, it holds the router's password): the official router's whole config
   for docker-compose.secure.yml, with paths where compose mounts DIR (``/certs``).
 
-Identities are grasp_bus.security.IDENTITIES plus any ``--name`` given now or before (names
+Identities are grasp_runtime.security.IDENTITIES plus any ``--name`` given now or before (names
 found in DIR are kept on a rerun). A name like ``detector-2`` gets the detector's role.
 """
 
@@ -25,8 +25,9 @@ import os
 import secrets
 from pathlib import Path
 
-from grasp_bus import config, limits, security
+from grasp_bus import limits
 from grasp_operator.status import UsageError
+from grasp_runtime import config, security
 
 ZENOHD_FILE = "zenohd.json5"  # the official router's config for secure compose
 
@@ -101,7 +102,7 @@ def zenohd_config(directory: Path, mounted_at: str, listen: str = "tls/0.0.0.0:7
     """The official router's (zenohd's) whole config for secure compose.
 
     Paths point where compose mounts the directory (``mounted_at``); everything else is what
-    grasp_bus.router sets: TLS only with mTLS, user/password, default-deny access control,
+    grasp_ops.router sets: TLS only with mTLS, user/password, default-deny access control,
     the per-key size filters, the 3 s lease and no shared memory.
     """
     at = mounted_at.rstrip("/")

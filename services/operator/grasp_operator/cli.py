@@ -15,9 +15,7 @@ import time
 
 import zenoh
 
-from grasp_bus import keys, security
-from grasp_bus.client import call_retry
-from grasp_bus.config import add_zenoh_args, config_from_args
+from grasp_bus import keys
 from grasp_bus.errors import BusError, ErrorCode
 from grasp_bus.messages import (
     GRIPPER_NAMES,
@@ -30,7 +28,6 @@ from grasp_bus.messages import (
     SceneReply,
     frame_camera_height,
 )
-from grasp_bus.presence import declare_client_token
 from grasp_operator.acquire import FINE_TUNE_LR
 from grasp_operator.certs import add_parser as add_certs_parser
 from grasp_operator.console.server import add_parser as add_console_parser
@@ -42,6 +39,10 @@ from grasp_operator.results import result_dict
 from grasp_operator.status import StatusFailed, UsageError, cmd_status, print_status
 from grasp_operator.view import add_parser as add_view_parser
 from grasp_robotics.images import image_to_array
+from grasp_runtime import security
+from grasp_runtime.client import call_retry
+from grasp_runtime.config import add_zenoh_args, config_from_args
+from grasp_runtime.presence import declare_client_token
 
 EXIT_OK, EXIT_FAILED, EXIT_USAGE, EXIT_NO_BUS = 0, 1, 2, 3
 
@@ -96,7 +97,7 @@ def cmd_snapshot(session: zenoh.Session, args: argparse.Namespace) -> dict:
 def cmd_pick(session: zenoh.Session, args: argparse.Namespace) -> dict:
     """Ask the planner to pick an object; a failed pick raises with the planner's reason."""
     # the pick, and every motion it makes, is leased by this CLI's token: if the CLI goes
-    # (Ctrl-C, killed, cut off), the arm stops (grasp_bus.motion)
+    # (Ctrl-C, killed, cut off), the arm stops (grasp_runtime.motion)
     token, owner = declare_client_token(session, "operator")
     req = GraspRequest(
         object=args.object,

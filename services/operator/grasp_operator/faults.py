@@ -31,10 +31,7 @@ import numpy as np
 import zenoh
 
 from grasp_bus import keys
-from grasp_bus.client import alive_instances, call
-from grasp_bus.config import make_config
 from grasp_bus.errors import BusError
-from grasp_bus.launch import free_port
 from grasp_bus.messages import (
     CaptureRequest,
     Frame,
@@ -47,7 +44,10 @@ from grasp_bus.messages import (
     TraceRequest,
     decode,
 )
-from grasp_bus.stack import Policy, Stack
+from grasp_ops.launch import free_port
+from grasp_ops.stack import Policy, Stack
+from grasp_runtime.client import alive_instances, call
+from grasp_runtime.config import make_config
 
 TARGETS = ("sim", "detector", "angle", "planner", "router")
 # The detector and the angle service are used in the first stages only; at 2.5 s the arm is

@@ -5,7 +5,6 @@ from __future__ import annotations
 import zenoh
 
 from grasp_bus import keys
-from grasp_bus.client import call_retry
 from grasp_bus.messages import (
     AngleReply,
     AngleRequest,
@@ -16,6 +15,7 @@ from grasp_bus.messages import (
 )
 from grasp_robotics.crops import square_crop
 from grasp_robotics.images import image_to_array
+from grasp_runtime.client import call_retry
 
 MIN_SCORE = 0.5
 

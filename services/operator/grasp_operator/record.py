@@ -2,7 +2,7 @@
 
 Two kinds of channels, both with the bus time of every message:
 - the exact bus payloads, one channel per key and message type (message encoding
-  ``msgpack``, schema name ``grasp.v2.<Type>`` from the payload's Zenoh encoding): frames,
+  ``msgpack``, schema name ``grasp.v3.<Type>`` from the payload's Zenoh encoding): frames,
   robot state, detections, pick progress, heartbeats and every tapped query (trajectories,
   gripper commands, resets, stops, picks with their results, detect and angle replies; see
   grasp_bus.keys.TAPPED), plus liveliness changes. ``grasp replay`` reads these, so replay
@@ -86,9 +86,9 @@ class Views(abc.ABC):
 
     def use_description(self, session: zenoh.Session) -> None:
         """Ask the sim for the robot description, so /tf can show where the tool is."""
-        from grasp_bus.client import call_retry
         from grasp_bus.messages import RobotDescription
         from grasp_robotics.kinematics import Scara
+        from grasp_runtime.client import call_retry
 
         with contextlib.suppress(BusError):  # no sim now: the recording has no /tf
             desc = call_retry(session, keys.SIM_ROBOT, None, RobotDescription, timeout=3.0)
@@ -306,7 +306,7 @@ class Recorder(Views):
             cid = self._raw.get((key, typ))
             if cid is None:
                 cid = self._raw[(key, typ)] = self._channel(
-                    key, f"grasp.v2.{typ}", "", b"", "msgpack"
+                    key, f"grasp.v3.{typ}", "", b"", "msgpack"
                 )
             self._w.add_message(cid, log_time=t_ns, data=data, publish_time=t_ns)
             self.counts[key] = self.counts.get(key, 0) + 1

@@ -21,7 +21,6 @@ import numpy as np
 import zenoh
 
 from grasp_bus import keys
-from grasp_bus.client import call_retry
 from grasp_bus.errors import BusError, ErrorCode
 from grasp_bus.messages import (
     OBJECT_NAMES,
@@ -32,6 +31,7 @@ from grasp_bus.messages import (
     Tap,
     decode,
 )
+from grasp_runtime.client import call_retry
 
 IOU_MATCH = 0.5
 
@@ -48,7 +48,7 @@ def raw_messages(
                 continue
             if topics and channel.topic not in topics:
                 continue
-            yield channel.topic, schema.name.removeprefix("grasp.v2."), msg.log_time, msg.data
+            yield channel.topic, schema.name.removeprefix("grasp.v3."), msg.log_time, msg.data
 
 
 def play(session: zenoh.Session, path: Path, topics: set[str], rate: float | None) -> dict:
@@ -67,7 +67,7 @@ def play(session: zenoh.Session, path: Path, topics: set[str], rate: float | Non
             pub = pubs[key] = session.declare_publisher(
                 key, congestion_control=zenoh.CongestionControl.BLOCK
             )
-        pub.put(data, encoding=zenoh.Encoding(f"application/msgpack;grasp.v2.{typ}"))
+        pub.put(data, encoding=zenoh.Encoding(f"application/msgpack;grasp.v3.{typ}"))
         n += 1
     for p in pubs.values():
         p.undeclare()

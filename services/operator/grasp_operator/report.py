@@ -55,7 +55,7 @@ def _measure(args: argparse.Namespace, out: Path) -> dict[str, tuple[dict, str]]
     cmds = {
         "detector": py
         + [
-            "grasp_detector.evaluate",
+            "grasp_detector_train.evaluate",
             "--n",
             str(SIZES["det_n"][k]),
             "--distractor-n",
@@ -95,7 +95,7 @@ def _measure(args: argparse.Namespace, out: Path) -> dict[str, tuple[dict, str]]
         ],
         "bus": py
         + [
-            "grasp_detector.bench",
+            "grasp_detector_train.bench",
             "--json",
             "--seconds",
             str(SIZES["bench_s"][k]),

@@ -7,9 +7,9 @@ import argparse
 import zenoh
 
 from grasp_bus import keys
-from grasp_bus.client import alive_instances, call
 from grasp_bus.errors import BusError
 from grasp_bus.messages import HealthReply
+from grasp_runtime.client import alive_instances, call
 
 
 def _instance_health(session: zenoh.Session, svc: str, inst: str, timeout: float) -> dict:

@@ -1,7 +1,7 @@
 """``grasp view``: the live bus for Foxglove, over its WebSocket protocol (foxglove-sdk).
 
 The same channels as a recording (grasp_operator.record.Views): the exact payloads per key
-(msgpack, schema ``grasp.v2.<Type>``) and the Foxglove views (/camera, /detections,
+(msgpack, schema ``grasp.v3.<Type>``) and the Foxglove views (/camera, /detections,
 /joints, /log, /liveliness). Open Foxglove, "Open connection", ws://127.0.0.1:8765.
 Binds 127.0.0.1 unless ``--host`` says otherwise.
 """
@@ -38,7 +38,7 @@ class LiveView(Views):
     def write_raw(self, key: str, typ: str, data: bytes, t_ns: int) -> None:
         """The exact bus payload on its key's channel."""
         with self._lock:
-            ch = self._channel(key, f"grasp.v2.{typ}", "", b"", "msgpack")
+            ch = self._channel(key, f"grasp.v3.{typ}", "", b"", "msgpack")
             self.counts[key] = self.counts.get(key, 0) + 1
         ch.log(data, log_time=t_ns)
 

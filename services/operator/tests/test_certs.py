@@ -7,8 +7,8 @@ import sys
 
 import pytest
 
-from grasp_bus import security
 from grasp_operator.certs import identities_in, make_certs
+from grasp_runtime import security
 
 
 def _mode(p) -> int:

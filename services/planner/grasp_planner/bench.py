@@ -15,9 +15,9 @@ import msgspec
 import numpy as np
 
 from grasp_bus.messages import RobotDescription
-from grasp_bus.report import print_report
 from grasp_planner.trajectory import Limits, _otg, plan
 from grasp_robotics.kinematics import Scara
+from grasp_runtime.report import print_report
 
 
 def run(n: int, seed: int, desc: RobotDescription) -> dict:

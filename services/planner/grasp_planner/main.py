@@ -5,9 +5,9 @@ from __future__ import annotations
 import argparse
 import logging
 
-from grasp_bus.config import add_zenoh_args, config_from_args
-from grasp_bus.logs import setup_logging
-from grasp_bus.server import serve_until_signal
+from grasp_runtime.config import add_zenoh_args, config_from_args
+from grasp_runtime.logs import setup_logging
+from grasp_runtime.server import serve_until_signal
 
 log = logging.getLogger("grasp-planner")
 

@@ -3,7 +3,7 @@
 Each stage is timed and reported. Any failure (an error reply, a timeout, zero replies, the
 object not in view, out of reach, nothing held) ends the pick with a clear error that names
 the stage and the service at fault; the arm is told to stop before the failure is reported.
-Every motion is leased (grasp_bus.motion) by this planner and by the requester, so the sim
+Every motion is leased (grasp_runtime.motion) by this planner and by the requester, so the sim
 stops the arm by itself if either goes, even when the stop is lost. A pick succeeds only when
 every stage it ran succeeded, place included.
 """
@@ -19,9 +19,7 @@ from contextlib import suppress
 import numpy as np
 import zenoh
 
-from grasp_bus import keys, publish
-from grasp_bus.client import STATS as client_stats
-from grasp_bus.client import call, call_retry
+from grasp_bus import keys
 from grasp_bus.errors import BusError, ErrorCode
 from grasp_bus.messages import (
     AngleReply,
@@ -49,8 +47,6 @@ from grasp_bus.messages import (
     StopReply,
     StopRequest,
 )
-from grasp_bus.motion import MotionCaller
-from grasp_bus.presence import presence_of
 from grasp_planner.camera import world_to_pixel
 from grasp_planner.context import PickRun, Timeouts, error_info
 from grasp_planner.decisions import (
@@ -66,6 +62,11 @@ from grasp_planner.trajectory import Limits, Plan, chain, hold, plan
 from grasp_robotics.crops import square_crop
 from grasp_robotics.images import image_to_array
 from grasp_robotics.kinematics import Scara
+from grasp_runtime import publish
+from grasp_runtime.client import STATS as client_stats
+from grasp_runtime.client import call, call_retry
+from grasp_runtime.motion import MotionCaller
+from grasp_runtime.presence import presence_of
 
 log = logging.getLogger("grasp-planner")
 

@@ -1,4 +1,4 @@
-"""grasp-planner on the bus: grasp/planner/v2/grasp runs one whole pick and replies a GraspResult.
+"""grasp-planner on the bus: grasp/planner/v3/grasp runs one whole pick and replies a GraspResult.
 
 One arm does one pick at a time: a request while a pick runs gets a ``busy`` error reply at
 once (no queue, so an operator never waits behind work they cannot see). A pick that fails
@@ -14,8 +14,8 @@ import zenoh
 
 from grasp_bus import keys, limits
 from grasp_bus.messages import GraspRequest, GraspResult
-from grasp_bus.server import Handler, Service
 from grasp_planner.pick import Picker, Timeouts
+from grasp_runtime.server import Handler, Service
 
 
 class PlannerService:
@@ -25,7 +25,7 @@ class PlannerService:
         self, session: zenoh.Session, timeouts: Timeouts | None = None, speed: float = 1.0
     ) -> None:
         instance = uuid.uuid4().hex[:12]
-        # the planner's own token owns every motion it sends (grasp_bus.motion)
+        # the planner's own token owns every motion it sends (grasp_runtime.motion)
         self.picker = Picker(session, keys.alive("planner", instance), timeouts, speed)
         self.service = Service(
             session,

@@ -17,10 +17,10 @@ import numpy as np
 import zenoh
 
 from grasp_bus import keys
-from grasp_bus.config import make_config
-from grasp_bus.launch import Proc, start_router, start_service
 from grasp_bus.messages import Frame, decode
-from grasp_bus.report import print_report
+from grasp_ops.launch import Proc, start_router, start_service
+from grasp_runtime.config import make_config
+from grasp_runtime.report import print_report
 
 
 def physics_speed(seconds: float = 20.0) -> dict:

@@ -1,7 +1,7 @@
 """The sim's motion side: trajectories, the gripper, stops, leases and the joint trace.
 
 One motion at a time (execute, gripper, reset take ``motion``; a second gets ``busy``). Each
-motion is leased (grasp_bus.motion): the arm is held still, with the reason logged, published
+motion is leased (grasp_runtime.motion): the arm is held still, with the reason logged, published
 in RobotState.fault and sent back as the error, as soon as an owner's token vanishes,
 heartbeats stop, the deadline passes or a real-time motion falls behind its schedule.
 
@@ -39,8 +39,8 @@ from grasp_bus.messages import (
     TraceRequest,
     decode,
 )
-from grasp_bus.motion import Lease
-from grasp_bus.presence import Presence
+from grasp_runtime.motion import Lease
+from grasp_runtime.presence import Presence
 from grasp_sim.world import ARM_JOINTS, World
 
 log = logging.getLogger("grasp-sim")

@@ -7,7 +7,7 @@ motion, with wall-clock stamps: how fault tests read what the arm did after a fa
 Motions (execute, gripper, stop, trace and their leases) are grasp_sim.control's; this module
 wires them, the renderer, the scene and the queries together.
 
-Threads: Zenoh callbacks hand queries to grasp_bus.server's pool; one render thread owns the GL
+Threads: Zenoh callbacks hand queries to grasp_runtime.server's pool; one render thread owns the GL
 contexts (stream frames and capture requests); physics runs inside execute/gripper requests,
 one motion at a time (a second one gets a ``busy`` error). The world lock is held only while
 physics steps or a frame is snapshotted, so frames keep streaming during motions.
@@ -28,7 +28,7 @@ import msgspec
 import numpy as np
 import zenoh
 
-from grasp_bus import keys, limits, publish
+from grasp_bus import keys, limits
 from grasp_bus.errors import BusError, ErrorCode
 from grasp_bus.messages import (
     CameraModel,
@@ -49,7 +49,8 @@ from grasp_bus.messages import (
     TruthRequest,
     encode,
 )
-from grasp_bus.server import Handler, Service
+from grasp_runtime import publish
+from grasp_runtime.server import Handler, Service
 from grasp_sim.control import CAPTURE_S, Motions
 from grasp_sim.render import FrameRenderer
 from grasp_sim.world import ARM_JOINTS, GRIPPERS, OBJECT_CLASSES, World

@@ -145,8 +145,8 @@ def test_detection_views_rebuild_the_dataset(tmp_path):
 
 
 def test_detector_distractor_boxes_match_the_dataset(tmp_path):
-    """grasp_detector.data re-renders the scenes and finds the boxes the dataset recorded."""
-    data = pytest.importorskip("grasp_detector.data")
+    """grasp_detector_train.data re-renders the scenes and finds the boxes the dataset recorded."""
+    data = pytest.importorskip("grasp_detector_train.data")
     make_detection(5, 1, seed=4, out=tmp_path, progress=False, distractor_p=1.0, max_distractors=4)
     res = data.distractor_boxes(tmp_path, progress=False)
     assert res["max_mean_abs_diff"] == 0.0

@@ -13,6 +13,7 @@ from typing import Any, TypeVar
 import msgspec
 import numpy as np
 
+from grasp_bus import keys
 from grasp_bus.errors import BusError, ErrorCode
 
 T = TypeVar("T", bound=msgspec.Struct)
@@ -133,13 +134,13 @@ _encoder = msgspec.msgpack.Encoder()
 _decoders: dict[type, msgspec.msgpack.Decoder] = {}
 
 
-ENCODING_PREFIX = "application/msgpack;grasp.v2."
+ENCODING_PREFIX = f"application/msgpack;grasp.{keys.VERSION}."
 
 
 def encoding_of(msg: msgspec.Struct | type) -> str:
     """The Zenoh encoding every put and reply carries: the format and the message type.
 
-    ``application/msgpack;grasp.v2.Frame``: generic tools can tell a Frame from a DetectReply.
+    ``application/msgpack;grasp.v3.Frame``: generic tools can tell a Frame from a DetectReply.
     """
     name = msg.__name__ if isinstance(msg, type) else type(msg).__name__
     return ENCODING_PREFIX + name

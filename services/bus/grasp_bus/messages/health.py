@@ -29,7 +29,7 @@ class ErrorReply(Message, kw_only=True, forbid_unknown_fields=True):
 
 
 class Tap(Message, kw_only=True, forbid_unknown_fields=True):
-    """What one query did, published by the service on grasp/<svc>/v2/tap/<resource>.
+    """What one query did, published by the service on grasp/<svc>/v3/tap/<resource>.
 
     Queries are invisible to subscribers, so this is how a recorder sees every trajectory,
     gripper command, reset, stop, pick and detection. ``request`` and ``reply`` are the exact

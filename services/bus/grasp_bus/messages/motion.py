@@ -21,7 +21,7 @@ def _lease_valid(owner: list[str], motion_id: str, heartbeat_timeout: float) -> 
     if not owner:
         raise _bad(
             "a motion needs an owner: the liveliness keys of the caller (and of whoever it acts "
-            "for), so the sim can stop the arm when they go (see grasp_bus.motion)"
+            "for), so the sim can stop the arm when they go (see grasp_runtime.motion)"
         )
     if len(owner) > MAX_OWNERS:
         raise _bad(f"a motion has at most {MAX_OWNERS} owners, got {len(owner)}")

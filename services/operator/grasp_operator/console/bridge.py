@@ -21,7 +21,6 @@ import cv2
 import zenoh
 
 from grasp_bus import keys
-from grasp_bus.client import call, call_retry
 from grasp_bus.errors import BusError, ErrorCode
 from grasp_bus.messages import (
     Frame,
@@ -36,11 +35,12 @@ from grasp_bus.messages import (
     decode,
     frame_camera_height,
 )
-from grasp_bus.presence import declare_client_token
 from grasp_operator.look import look
 from grasp_operator.results import result_dict
 from grasp_operator.status import service_states
 from grasp_robotics.images import image_to_array
+from grasp_runtime.client import call, call_retry
+from grasp_runtime.presence import declare_client_token
 
 log = logging.getLogger("grasp-console")
 

@@ -19,7 +19,7 @@ from grasp_bus import keys
 
 log = logging.getLogger(__name__)
 
-ALL_TOKENS = f"{keys.PREFIX}/*/*/*/*"  # grasp/<service>/v2/alive|stream/<instance>
+ALL_TOKENS = f"{keys.PREFIX}/*/*/*/*"  # grasp/<service>/v3/alive|stream/<instance>
 
 
 class Presence:

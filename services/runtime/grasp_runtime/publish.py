@@ -9,7 +9,7 @@ from grasp_bus.messages import encode, encoding_of
 
 
 def put(publisher: zenoh.Publisher, msg: msgspec.Struct) -> None:
-    """``publisher.put`` of ``msg`` as msgpack, encoding ``application/msgpack;grasp.v2.<Type>``."""
+    """``publisher.put`` of ``msg`` as msgpack, encoding ``application/msgpack;grasp.v3.<Type>``."""
     publisher.put(encode(msg), encoding=zenoh.Encoding(encoding_of(msg)))
 
 

@@ -3,7 +3,7 @@
 It waits until each service's liveliness token is up before saying the stack is ready, then
 supervises: a crashed process is restarted with backoff and a limit, a hung one (its health
 query unanswered) is killed and restarted, each event is logged, and the rest keeps running
-(see Policy, in grasp_bus.supervise). On Ctrl-C or SIGTERM it stops every process it started
+(see Policy, in grasp_ops.supervise). On Ctrl-C or SIGTERM it stops every process it started
 (by its own pid), leaving none behind. ``--then CMD`` runs one command against the ready
 stack and then stops it.
 """
@@ -25,15 +25,16 @@ from concurrent.futures import ThreadPoolExecutor
 
 import zenoh
 
-from grasp_bus import keys, security
-from grasp_bus.client import call, wait_alive
-from grasp_bus.config import make_config
+from grasp_bus import keys
 from grasp_bus.errors import BusError
-from grasp_bus.launch import spawn, wait_endpoint
-from grasp_bus.logs import setup_logging
 from grasp_bus.messages import HealthReply
-from grasp_bus.presence import presence_of
-from grasp_bus.supervise import Child, Policy
+from grasp_ops.launch import spawn, wait_endpoint
+from grasp_ops.supervise import Child, Policy
+from grasp_runtime import security
+from grasp_runtime.client import call, wait_alive
+from grasp_runtime.config import make_config
+from grasp_runtime.logs import setup_logging
+from grasp_runtime.presence import presence_of
 
 log = logging.getLogger("grasp-stack")
 
@@ -123,7 +124,7 @@ class Stack:
         if self.start_router:
             port = self.endpoint.rsplit(":", 1)[1]
             extra = [a for h in self.extra_listen for a in ("-l", f"{self._scheme}/{h}:{port}")]
-            argv = [py, "-m", "grasp_bus.router", "-l", self.endpoint, *extra, *self._secure_args]
+            argv = [py, "-m", "grasp_ops.router", "-l", self.endpoint, *extra, *self._secure_args]
             self.children.append(Child("router", argv))
             self._spawn(self.children[-1])
             _wait_port(self.endpoint, timeout)

@@ -24,8 +24,8 @@ import numpy as np
 
 from grasp_detector.boxes import ioa, iou
 from grasp_detector.detect import Detector
-from grasp_detector.engine import coco_detections, coco_evaluate
 from grasp_detector.model import CLASSES
+from grasp_detector_train.engine import coco_detections, coco_evaluate
 
 LABELS = ("background", *CLASSES)  # rows and columns of the confusion matrix
 TRUNCATION_IGNORE = 0.5  # objects more than half outside the frame are ignore regions

@@ -21,7 +21,8 @@ import os
 
 import zenoh
 
-from grasp_bus import limits, security
+from grasp_bus import limits
+from grasp_runtime import security
 
 LEASE_MS = 3000
 KEEP_ALIVE = 4  # keep-alives per lease

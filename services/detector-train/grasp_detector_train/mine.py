@@ -1,6 +1,6 @@
 r"""Mine a detector pair's mistakes on sim datasets it was not trained on.
 
-    python -m grasp_detector.mine --data data/d45 --data data/d47 \
+    python -m grasp_detector_train.mine --data data/d45 --data data/d47 \
         --weights out/detector/v6/export/detector.pt --verifier out/detector/v6/export/verifier.pt
 
 Why: boxes drawn by rule (random boxes, ``shadow_boxes`` on bare cast shadows) did not teach
@@ -221,7 +221,7 @@ def _link(src: Path, dst: Path) -> None:
 def main(argv: list[str] | None = None) -> int:
     """CLI: mine every --data dataset in place; print one JSON summary per dataset."""
     p = argparse.ArgumentParser(
-        prog="python -m grasp_detector.mine", description=__doc__.split("\n\n")[1]
+        prog="python -m grasp_detector_train.mine", description=__doc__.split("\n\n")[1]
     )
     p.add_argument("--data", type=Path, action="append", required=True)
     p.add_argument("--weights", type=Path, required=True, help="the Faster R-CNN checkpoint")

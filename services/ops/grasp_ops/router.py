@@ -1,6 +1,6 @@
 """A Zenoh router for the local stack: a zenoh session in router mode (docker uses zenohd).
 
-It also answers ``grasp/router/v2/health`` and holds a liveliness token, so the supervisor
+It also answers ``grasp/router/v3/health`` and holds a liveliness token, so the supervisor
 and ``grasp status`` can tell a frozen router from a live one, and it drops oversized
 messages per key (grasp_bus.limits) before any service sees them.
 """
@@ -12,10 +12,11 @@ import json
 import logging
 import os
 
-from grasp_bus import limits, security
-from grasp_bus.config import ENV_CONFIG, add_zenoh_args, config_from_args
-from grasp_bus.logs import setup_logging
-from grasp_bus.server import Service, serve_until_signal
+from grasp_bus import limits
+from grasp_runtime import security
+from grasp_runtime.config import ENV_CONFIG, add_zenoh_args, config_from_args
+from grasp_runtime.logs import setup_logging
+from grasp_runtime.server import Service, serve_until_signal
 
 log = logging.getLogger("grasp-router")
 

@@ -10,8 +10,8 @@ from pathlib import Path
 
 import numpy as np
 
-from grasp_detector.metrics import LABELS, ignored
 from grasp_detector.model import CLASSES
+from grasp_detector_train.metrics import LABELS, ignored
 
 
 def plot_confusion(cm: np.ndarray, path: Path, title: str) -> None:

@@ -3,7 +3,7 @@
 A single queryable on ``grasp/<service>/**`` lets the service answer a wrong key version or an
 unknown resource with an error reply that says so, instead of the caller seeing silence. A
 second one on ``grasp/<service>/i-<instance>/**`` (which the shared one does not match) is how
-grasp_bus.client addresses one replica. Every service answers ``health`` on the same worker
+grasp_runtime.client addresses one replica. Every service answers ``health`` on the same worker
 pool as its other queries, so a jammed service reads as hung. Queries are handled on a small
 thread pool so a long request (a trajectory) never blocks Zenoh's own threads; handlers that
 must not overlap take their own locks.
@@ -26,9 +26,10 @@ from typing import Protocol
 import msgspec
 import zenoh
 
-from grasp_bus import keys, limits, publish
+from grasp_bus import keys, limits
 from grasp_bus.errors import BusError, ErrorCode
 from grasp_bus.messages import ErrorReply, HealthReply, HealthRequest, Tap, decode, encode
+from grasp_runtime import publish
 
 log = logging.getLogger(__name__)
 
@@ -46,7 +47,7 @@ class Handler:
 
 
 class Service:
-    """Serve ``handlers`` under ``grasp/<name>/v2/`` and hold the service's liveliness token."""
+    """Serve ``handlers`` under ``grasp/<name>/v3/`` and hold the service's liveliness token."""
 
     def __init__(
         self,

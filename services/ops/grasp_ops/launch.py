@@ -19,8 +19,8 @@ from typing import IO
 
 import zenoh
 
-from grasp_bus.client import wait_alive
-from grasp_bus.config import make_config
+from grasp_runtime.client import wait_alive
+from grasp_runtime.config import make_config
 
 
 def _die_with_parent() -> None:
@@ -119,7 +119,7 @@ def wait_port(port: int, timeout: float = 15.0, host: str = "127.0.0.1") -> None
 
 
 def start_router(log_path: str | None = None, secure: str | None = None) -> tuple[str, Proc]:
-    """A grasp_bus.router process on a free loopback port, listening; (endpoint, process).
+    """A grasp_ops.router process on a free loopback port, listening; (endpoint, process).
 
     With ``secure`` (a `grasp certs` directory) it listens on TLS only, with access control.
     """
@@ -127,7 +127,7 @@ def start_router(log_path: str | None = None, secure: str | None = None) -> tupl
     endpoint = f"tls/localhost:{port}" if secure else f"tcp/127.0.0.1:{port}"
     extra = ["--secure", str(secure)] if secure else []
     proc = Proc(
-        [sys.executable, "-m", "grasp_bus.router", "-l", endpoint, *extra], log_path=log_path
+        [sys.executable, "-m", "grasp_ops.router", "-l", endpoint, *extra], log_path=log_path
     )
     try:
         wait_port(port)

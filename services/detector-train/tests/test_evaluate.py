@@ -3,8 +3,13 @@
 import numpy as np
 import pytest
 
-from grasp_detector.evaluate import OtherSetError, generate
-from grasp_detector.metrics import coco_with_ignore, confusion, false_positives, match_ignoring
+from grasp_detector_train.evaluate import OtherSetError, generate
+from grasp_detector_train.metrics import (
+    coco_with_ignore,
+    confusion,
+    false_positives,
+    match_ignoring,
+)
 
 
 class _Data:

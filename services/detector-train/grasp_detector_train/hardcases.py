@@ -13,7 +13,7 @@ from pathlib import Path
 
 import numpy as np
 
-from grasp_detector.metrics import match
+from grasp_detector_train.metrics import match
 
 TRUNCATION_BINS = ((0.0, 0.25), (0.25, 0.5), (0.5, 0.75), (0.75, 1.0))
 
@@ -113,7 +113,7 @@ def case_figure(
     data, preds: list[dict], metrics: dict, path: Path, case: str, model_id: str, threshold: float
 ) -> str:
     """Eight images of one case, its failures first; the subject's true box dashed yellow."""
-    from grasp_detector.figures import plot_examples
+    from grasp_detector_train.figures import plot_examples
 
     order = list(metrics["failed_images"]) + [
         i for i in range(len(preds)) if i not in metrics["failed_images"]

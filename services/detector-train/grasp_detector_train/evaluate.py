@@ -1,7 +1,7 @@
 r"""Evaluate a detector on a fresh sim test set: classification, COCO AP, false positives.
 
-    python -m grasp_detector.evaluate --weights W --n 200 --seed 1000 --json
-    python -m grasp_detector.evaluate --model classic --n 200 --seed 1000 --json
+    python -m grasp_detector_train.evaluate --weights W --n 200 --seed 1000 --json
+    python -m grasp_detector_train.evaluate --model classic --n 200 --seed 1000 --json
 
 Generates ``--n`` scenes with grasp_sim (seed S, the sim's usual 30 % distractor scenes) or
 reads ``--data DIR`` (its test split), plus ``--distractor-n`` scenes that all hold unknown
@@ -9,8 +9,8 @@ distractor objects (seed S+1). Prints one JSON object; writes the confusion matr
 paper's figure 4) and example detections (figure 5) as PNGs under ``--out``.
 
 This is the command; the protocol (matching, ignore regions for objects the frame cuts by
-more than half, false positives on unknown objects) is grasp_detector.metrics, the figures
-grasp_detector.figures.
+more than half, false positives on unknown objects) is grasp_detector_train.metrics, the figures
+grasp_detector_train.figures.
 """
 
 from __future__ import annotations
@@ -25,7 +25,6 @@ from pathlib import Path
 
 import numpy as np
 
-from grasp_bus.report import print_report
 from grasp_detector.detect import (
     DEFAULT_SCORE_THRESHOLD,
     MODELS,
@@ -33,15 +32,16 @@ from grasp_detector.detect import (
     add_verifier_arg,
     make_detector,
 )
-from grasp_detector.figures import write_figures
-from grasp_detector.hardcases import case_figure, case_metrics, recall_by_truncation
-from grasp_detector.metrics import (
+from grasp_detector_train.figures import write_figures
+from grasp_detector_train.hardcases import case_figure, case_metrics, recall_by_truncation
+from grasp_detector_train.metrics import (
     TRUNCATION_IGNORE,
     camera_heights,
     metrics_on_distractors,
     metrics_on_test_set,
     run_detector,
 )
+from grasp_runtime.report import print_report
 
 log = logging.getLogger("grasp-detector.evaluate")
 
@@ -91,7 +91,7 @@ def evaluate_hard_cases(
     detector: Detector, n: int, seed: int, tmp: Path, threshold: float, out_dir: Path | None
 ) -> dict:
     """``n`` scenes of each hard case (grasp_sim.hard), each case's metrics and figure."""
-    from grasp_detector.engine import load_split
+    from grasp_detector_train.engine import load_split
     from grasp_sim.hard import HARD_CASES
 
     res = {}
@@ -149,7 +149,7 @@ def evaluate_detector(
 def get_args_parser() -> argparse.ArgumentParser:
     """Evaluation flags."""
     p = argparse.ArgumentParser(
-        prog="python -m grasp_detector.evaluate", description=__doc__.split("\n\n")[0]
+        prog="python -m grasp_detector_train.evaluate", description=__doc__.split("\n\n")[0]
     )
     p.add_argument("--model", choices=MODELS, default="faster-rcnn")
     p.add_argument("--weights", default=None, help="checkpoint (default: the shipped one)")
@@ -191,7 +191,7 @@ def get_args_parser() -> argparse.ArgumentParser:
 
 def _evaluate_all(args: argparse.Namespace, detector: Detector, root: Path) -> dict:
     """Generate (or reuse, under ``root``) the test sets and evaluate ``detector`` on them."""
-    from grasp_detector.engine import load_split
+    from grasp_detector_train.engine import load_split
 
     if args.data is not None:
         data = load_split(args.data, "test")
@@ -232,7 +232,7 @@ def main(argv: list[str] | None = None) -> int:
         with tempfile.TemporaryDirectory(prefix="grasp-det-eval-") as tmp:
             res = _evaluate_all(args, detector, args.sets or Path(tmp))
     except OtherSetError as err:
-        print(f"grasp_detector.evaluate: {err}", file=sys.stderr)
+        print(f"grasp_detector_train.evaluate: {err}", file=sys.stderr)
         return 2
     res["seed"] = None if args.data is not None else args.seed
     res["data"] = str(args.data) if args.data is not None else f"sim seed {args.seed}"

@@ -1,6 +1,6 @@
 r"""Boxes of the unknown distractor objects of a grasp_sim detection dataset, for training.
 
-    python -m grasp_detector.data distractors --data data/detection
+    python -m grasp_detector_train.data distractors --data data/detection
 
 The datasets annotate only the three classes. To teach the detector that the unknown objects
 are background (hard negatives: see model.DetectorRoIHeads), this re-renders every scene of
@@ -83,7 +83,7 @@ def distractor_boxes(root: Path, progress: bool = True, limit: int | None = None
 def main(argv: list[str] | None = None) -> int:
     """CLI: write DIR/distractors.json for each --data folder."""
     p = argparse.ArgumentParser(
-        prog="python -m grasp_detector.data", description=__doc__.split("\n\n")[0]
+        prog="python -m grasp_detector_train.data", description=__doc__.split("\n\n")[0]
     )
     p.add_argument("what", choices=["distractors"])
     p.add_argument("--data", type=Path, action="append", required=True)

@@ -4,7 +4,7 @@ A timeout, an error reply and zero replies are all failures, each with a message
 which service failed and what happened to it, so a caller never mistakes silence for success.
 
 Replicas: a call goes to one instance of the service, chosen from the liveliness tokens
-(``grasp_bus.presence``) round-robin, instances that failed recently last, and addressed by
+(``grasp_runtime.presence``) round-robin, instances that failed recently last, and addressed by
 its own key (``keys.instance_key``), so no two replicas do the same work. While waiting, the
 caller watches that instance's token: if it vanishes (died, frozen past its lease, cut off)
 the call ends at once instead of at its timeout. Idempotent resources (detect, estimate,
@@ -22,10 +22,11 @@ from typing import TypeVar
 import msgspec
 import zenoh
 
-from grasp_bus import keys, limits, security
+from grasp_bus import keys, limits
 from grasp_bus.errors import BusError, ErrorCode
 from grasp_bus.messages import ErrorReply, decode, encode
-from grasp_bus.presence import presence_of
+from grasp_runtime import security
+from grasp_runtime.presence import presence_of
 
 T = TypeVar("T", bound=msgspec.Struct)
 
@@ -98,7 +99,7 @@ def _query(
         cancellation_token=cancel,
         # BLOCK (zenoh's default for queries): a dropped query would leave its caller waiting
         # for the whole timeout. A peer whose queue stays full is cut off after 1 s instead
-        # (grasp_bus.config), so a blocked router never stalls the others for long.
+        # (grasp_runtime.config), so a blocked router never stalls the others for long.
     )
     presence = presence_of(session) if token else None
     deadline = time.monotonic() + timeout

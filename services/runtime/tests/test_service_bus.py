@@ -7,15 +7,15 @@ import pytest
 import zenoh
 
 from grasp_bus import keys
-from grasp_bus.client import alive_instances, call, call_retry, wait_alive
-from grasp_bus.config import make_config
 from grasp_bus.errors import BusError, ErrorCode
 from grasp_bus.messages import GripperReply, GripperRequest
-from grasp_bus.server import Handler, Service
+from grasp_runtime.client import alive_instances, call, call_retry, wait_alive
+from grasp_runtime.config import make_config
+from grasp_runtime.server import Handler, Service
 
 
 def _req(command):
-    return GripperRequest(command=command, owner=["grasp/operator/v2/alive/test"], motion_id="t")
+    return GripperRequest(command=command, owner=["grasp/operator/v3/alive/test"], motion_id="t")
 
 
 def _gripper(req):
@@ -43,7 +43,7 @@ def served(router):
         svc.close()
 
 
-def _key(resource, version="v2"):
+def _key(resource, version="v3"):
     return keys.key("testsvc", resource, version)
 
 
@@ -56,7 +56,7 @@ def test_reply_and_liveliness(served, session):
 @pytest.mark.parametrize(
     "key,payload,code,text",
     [
-        (_key("gripper", "v3"), None, ErrorCode.VERSION_MISMATCH, "speaks v2"),
+        (_key("gripper", "v9"), None, ErrorCode.VERSION_MISMATCH, "speaks v3"),
         (_key("nothing"), None, ErrorCode.UNKNOWN_RESOURCE, "no resource 'nothing'"),
         (_key("gripper"), b"\x93\x01\x02", ErrorCode.BAD_REQUEST, "not a valid GripperRequest"),
         (_key("gripper"), b"x" * 5000, ErrorCode.PAYLOAD_TOO_LARGE, "exceeds the 1000-byte"),

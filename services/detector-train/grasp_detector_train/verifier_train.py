@@ -1,14 +1,14 @@
 r"""Train the crop verifier (grasp_detector.verifier) on grasp_sim detection datasets.
 
-    python -m grasp_detector.verifier_train train --data data/detection_s5 --minutes 2.5 \
+    python -m grasp_detector_train.verifier_train train --data data/detection_s5 --minutes 2.5 \
         --val data/val_s4
 
-``python -m grasp_detector.train ... --verifier-minutes M`` runs this after the detector.
+``python -m grasp_detector_train.train ... --verifier-minutes M`` runs this after the detector.
 Training crops come from the sim's detection datasets: the known objects (jittered boxes,
 those the frame cuts more than ``TRUNCATION_TRAIN`` left out, since their class need not be
 visible), the unknown objects' boxes (``unknown_boxes``), badly placed boxes on objects,
 boxes on cast shadows (``shadow_boxes``, where the dataset has them), a pair's mined false
-positives (``false_boxes``, grasp_detector.mine) and random boxes elsewhere (background). The learning rate follows the detector's schedule
+positives (``false_boxes``, grasp_detector_train.mine) and random boxes elsewhere (background). The learning rate follows the detector's schedule
 (engine.Schedule on wall-clock time: ``WARMUP_STEPS`` of warm-up, cosine down to
 ``FINAL_LR_FRACTION``), and a NaN or infinite loss stops the run before it reaches the
 weights (engine.check_finite), as in the detector's training.
@@ -30,14 +30,6 @@ from tqdm import tqdm
 
 from grasp_detector.boxes import iou, jitter
 from grasp_detector.checkpoint import save_verifier
-from grasp_detector.engine import (
-    DetectionSet,
-    NonFiniteLoss,
-    Schedule,
-    check_finite,
-    concat_sets,
-    load_split,
-)
 from grasp_detector.verifier import (
     CONTEXT,
     CROP,
@@ -52,6 +44,14 @@ from grasp_detector.verifier import (
     metric_side,
     to_batch,
     turn_geometry,
+)
+from grasp_detector_train.engine import (
+    DetectionSet,
+    NonFiniteLoss,
+    Schedule,
+    check_finite,
+    concat_sets,
+    load_split,
 )
 
 log = logging.getLogger("grasp-detector.verifier")
@@ -86,7 +86,7 @@ def sample_image(
     ``bait``: boxes known to hold no object (the dataset's ``shadow_boxes``, on cast
     shadows); up to two of them, lightly jittered, join as background where they overlap no
     object. ``mined``: a pair's own false positives (the dataset's ``false_boxes``,
-    grasp_detector.mine); each joins ``MINED_REPEATS`` times, differently jittered, as they
+    grasp_detector_train.mine); each joins ``MINED_REPEATS`` times, differently jittered, as they
     are rare (about one image in 35) and are the mistakes that matter. ``missed``: the
     objects that pair did not find (``missed_boxes``, ``[x1, y1, x2, y2, label]``), each
     ``MINED_REPEATS`` more times as its class.
@@ -344,7 +344,7 @@ def train(args: argparse.Namespace) -> dict:
 def get_args_parser() -> argparse.ArgumentParser:
     """Verifier training flags."""
     p = argparse.ArgumentParser(
-        prog="python -m grasp_detector.verifier_train", description=__doc__.split("\n\n")[0]
+        prog="python -m grasp_detector_train.verifier_train", description=__doc__.split("\n\n")[0]
     )
     p.add_argument("what", choices=["train"])
     p.add_argument("--data", type=Path, action="append", required=True, help="train split here")

@@ -1,6 +1,6 @@
 r"""Train the Faster R-CNN detector from scratch on grasp_sim detection data.
 
-    python -m grasp_detector.train --data data/detection --data data/detection_s1 \
+    python -m grasp_detector_train.train --data data/detection --data data/detection_s1 \
         --minutes 42 --out out/detector/compact \
         --export services/detector/grasp_detector/weights/detector.pt
 
@@ -29,7 +29,9 @@ import torch
 from tqdm import tqdm
 
 from grasp_detector.checkpoint import read_state, save_checkpoint
-from grasp_detector.engine import (
+from grasp_detector.model import BACKBONES, ModelConfig, build_model
+from grasp_detector.presets import TrainPreset
+from grasp_detector_train.engine import (
     DetectionSet,
     NonFiniteLoss,
     Schedule,
@@ -38,8 +40,6 @@ from grasp_detector.engine import (
     load_split,
     train_one_epoch,
 )
-from grasp_detector.model import BACKBONES, ModelConfig, build_model
-from grasp_detector.presets import TrainPreset
 
 log = logging.getLogger("grasp-detector.train")
 
@@ -47,7 +47,7 @@ log = logging.getLogger("grasp-detector.train")
 def get_args_parser() -> argparse.ArgumentParser:
     """Training flags; the defaults are the recipe of the shipped weights."""
     p = argparse.ArgumentParser(
-        prog="python -m grasp_detector.train", description=__doc__.split("\n\n")[0]
+        prog="python -m grasp_detector_train.train", description=__doc__.split("\n\n")[0]
     )
     p.add_argument(
         "--data",
@@ -99,13 +99,13 @@ def get_args_parser() -> argparse.ArgumentParser:
         "--false-negatives",
         action="store_true",
         help="also train the datasets' false_boxes (a pair's mined false positives, "
-        "grasp_detector.mine) as background RoIs",
+        "grasp_detector_train.mine) as background RoIs",
     )
     p.add_argument(
         "--verifier-minutes",
         type=float,
         default=0.0,
-        help="then train the crop verifier (grasp_detector.verifier_train) this long; 0 = skip",
+        help="then train the crop verifier (grasp_detector_train.verifier_train) this long; 0 = skip",
     )
     p.add_argument(
         "--verifier-data",
@@ -150,7 +150,7 @@ def write_model_card(path: Path, info: dict) -> None:
         "- AP@.5 per class: " + ", ".join(f"{k} {x:.4f}" for k, x in v["ap50"].items()),
         "",
         "## Evaluation on fresh sim seeds",
-        "See `python -m grasp_detector.evaluate --weights <this file> --n 200 --seed 1000 --json`;",
+        "See `python -m grasp_detector_train.evaluate --weights <this file> --n 200 --seed 1000 --json`;",
         "the numbers measured for the shipped weights are in the service README.",
         "",
     ]
@@ -183,7 +183,7 @@ def with_record_negatives(
     ``shadow_boxes`` lie on bare shadows: a detector trained on the gripper's shadow lying on
     objects took that shadow on the bare table for an object (model card, fourth round).
     ``false_boxes`` are a pair's own false positives on scenes it had not seen
-    (grasp_detector.mine). Like the unknown objects' boxes, one overlapping a real object adds
+    (grasp_detector_train.mine). Like the unknown objects' boxes, one overlapping a real object adds
     nothing (model.DetectorRoIHeads).
     """
     hard = data.hard or [np.zeros((0, 4), np.float32) for _ in data.images]
@@ -266,7 +266,7 @@ def make_hparams(
     hparams["data_seeds"] = [_dataset_seed(r) for r in roots]
     hparams["train_images"] = len(train)
     hparams["hard_negative_boxes"] = sum(len(h) for h in train.hard or [])
-    hparams["command"] = "python -m grasp_detector.train " + " ".join(
+    hparams["command"] = "python -m grasp_detector_train.train " + " ".join(
         shlex.quote(a) for a in (argv if argv is not None else sys.argv[1:])
     )
     return hparams
@@ -424,8 +424,8 @@ def main(argv: list[str] | None = None) -> int:
 
 
 def train_verifier(args: argparse.Namespace) -> dict:
-    """The second stage, in the same command: grasp_detector.verifier_train on its datasets."""
-    from grasp_detector import verifier_train
+    """The second stage, in the same command: grasp_detector_train.verifier_train on its datasets."""
+    from grasp_detector_train import verifier_train
 
     if not args.verifier_data or args.verifier_val is None:
         raise SystemExit("--verifier-minutes needs --verifier-data DIR and --verifier-val DIR")

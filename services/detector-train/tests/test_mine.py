@@ -6,8 +6,8 @@ import numpy as np
 import pytest
 
 from grasp_detector.boxes import iou
-from grasp_detector.engine import load_split
-from grasp_detector.mine import MAX_IOU, false_boxes, main, missed_boxes
+from grasp_detector_train.engine import load_split
+from grasp_detector_train.mine import MAX_IOU, false_boxes, main, missed_boxes
 
 
 def _out(boxes, scores):

@@ -2,7 +2,7 @@
 
 The restart policy and each process's restart record are plain data and one decision
 (restart after a backoff, or give up past the limit), so they can be read and tested without
-starting anything; grasp_bus.stack spawns, watches and stops the processes.
+starting anything; grasp_ops.stack spawns, watches and stops the processes.
 """
 
 from __future__ import annotations

@@ -1,4 +1,4 @@
-"""``python -m grasp_bus.healthcheck [SERVICE]``: the container HEALTHCHECK of a zgrasp image.
+"""``python -m grasp_ops.healthcheck [SERVICE]``: the container HEALTHCHECK of a zgrasp image.
 
 Healthy means this container's own instance answers its ``health`` query within 5 s: the
 instance id is the one the service wrote to ``$GRASP_INSTANCE_FILE`` when it started (so a
@@ -14,11 +14,11 @@ from pathlib import Path
 import zenoh
 
 from grasp_bus import keys
-from grasp_bus.client import call
-from grasp_bus.config import make_config
 from grasp_bus.errors import BusError
 from grasp_bus.messages import HealthReply
-from grasp_bus.server import INSTANCE_FILE_ENV
+from grasp_runtime.client import call
+from grasp_runtime.config import make_config
+from grasp_runtime.server import INSTANCE_FILE_ENV
 
 
 def main(argv: list[str] | None = None) -> int:

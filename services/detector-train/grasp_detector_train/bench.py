@@ -1,12 +1,12 @@
 r"""Benchmark grasp-detector: stream fps and query latency over the bus, in-process inference.
 
-    python -m grasp_detector.bench --seconds 10 --json
+    python -m grasp_detector_train.bench --seconds 10 --json
 
 Uses the stack at ``-e`` (default tcp/127.0.0.1:7447) when a router answers there; starts
 whatever is missing (router on a free port, grasp-sim, grasp-detector) and stops what it
 started, by pid. Frames: when this bench started the sim, it captures a few real frames,
 stops the sim (so its renderer does not share the CPU) and replays them on
-grasp/sim/v2/frame as fast as the detector takes them: the stream figure is then the
+grasp/sim/v3/frame as fast as the detector takes them: the stream figure is then the
 detector's throughput through the bus. With a sim it did not start, it measures that sim's
 stream as it is. Stream latency is frame stamp -> detections received.
 """
@@ -23,9 +23,6 @@ import numpy as np
 import zenoh
 
 from grasp_bus import keys
-from grasp_bus.client import alive_instances, call_retry
-from grasp_bus.config import DEFAULT_ENDPOINT, make_config
-from grasp_bus.launch import Proc, start_router, start_service
 from grasp_bus.messages import (
     CaptureRequest,
     DetectReply,
@@ -35,9 +32,12 @@ from grasp_bus.messages import (
     encode,
     frame_camera_height,
 )
-from grasp_bus.report import print_report
 from grasp_detector.detect import DEFAULT_TTA, add_verifier_arg
+from grasp_ops.launch import Proc, start_router, start_service
 from grasp_robotics.images import image_to_array
+from grasp_runtime.client import alive_instances, call_retry
+from grasp_runtime.config import DEFAULT_ENDPOINT, make_config
+from grasp_runtime.report import print_report
 
 
 def _router_up(endpoint: str) -> bool:
@@ -193,7 +193,7 @@ def _frames(s, endpoint: str, tmp: str, secure, started: list, names: list[str])
 def main(argv: list[str] | None = None) -> int:
     """CLI entry point."""
     p = argparse.ArgumentParser(
-        prog="python -m grasp_detector.bench", description=__doc__.split("\n\n")[0]
+        prog="python -m grasp_detector_train.bench", description=__doc__.split("\n\n")[0]
     )
     p.add_argument("--seconds", type=float, default=10.0, help="per measurement")
     p.add_argument("-e", "--connect", default=DEFAULT_ENDPOINT, help="stack to measure")

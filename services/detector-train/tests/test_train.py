@@ -8,7 +8,7 @@ os.environ.setdefault("MUJOCO_GL", "egl")
 
 def test_train_command_makes_detector_and_verifier(tmp_path, capsys):
     from grasp_detector.detect import make_detector
-    from grasp_detector.train import main
+    from grasp_detector_train.train import main
     from grasp_sim.dataset import make_detection
 
     data = tmp_path / "data"
@@ -48,8 +48,8 @@ def test_train_command_makes_detector_and_verifier(tmp_path, capsys):
 def test_shadow_negatives_join_the_detectors_hard_negatives(tmp_path):
     import numpy as np
 
-    from grasp_detector.engine import load_split
-    from grasp_detector.train import with_record_negatives
+    from grasp_detector_train.engine import load_split
+    from grasp_detector_train.train import with_record_negatives
     from grasp_sim.dataset import make_detection
 
     make_detection(6, 0, seed=41, out=tmp_path, progress=False, hard_p=1.0,
@@ -69,7 +69,7 @@ def test_bf16_trains_both_stages_and_keeps_float32_weights(tmp_path, capsys):
     import torch
 
     from grasp_detector.checkpoint import load_checkpoint, load_verifier
-    from grasp_detector.train import main
+    from grasp_detector_train.train import main
     from grasp_sim.dataset import make_detection
 
     data = tmp_path / "data"
@@ -102,7 +102,7 @@ def test_metric_verifier_trains_on_camera_heights_and_needs_one_to_serve(tmp_pat
 
     from grasp_detector.checkpoint import load_verifier
     from grasp_detector.verifier import metric_side
-    from grasp_detector.verifier_train import main
+    from grasp_detector_train.verifier_train import main
     from grasp_sim.dataset import make_detection
 
     data = tmp_path / "data"

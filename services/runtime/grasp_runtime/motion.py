@@ -2,7 +2,7 @@
 
 Every execute and gripper request names its owners (liveliness keys: the caller's own, and
 the requester's it acts for) and a motion id; while the call is pending the caller publishes
-a heartbeat with that id every 0.1 s on ``grasp/sim/v2/heartbeat``. The sim holds the arm
+a heartbeat with that id every 0.1 s on ``grasp/sim/v3/heartbeat``. The sim holds the arm
 still, and says why, as soon as any of these fails: an owner's token vanishes, no heartbeat
 for ``heartbeat_timeout`` s (a frozen owner, a cut link, a dead router), the motion's deadline
 (its duration plus a margin) passes, or a real-time motion falls behind its schedule (the
@@ -21,8 +21,7 @@ from typing import TypeVar
 import msgspec
 import zenoh
 
-from grasp_bus import keys, publish
-from grasp_bus.client import call
+from grasp_bus import keys
 from grasp_bus.messages import (
     ExecuteReply,
     ExecuteRequest,
@@ -30,6 +29,8 @@ from grasp_bus.messages import (
     GripperRequest,
     Heartbeat,
 )
+from grasp_runtime import publish
+from grasp_runtime.client import call
 
 T = TypeVar("T", bound=msgspec.Struct)
 

@@ -3,7 +3,7 @@ import json
 
 import pytest
 
-from grasp_bus.config import DEFAULT_ENDPOINT, add_zenoh_args, config_from_args, make_config
+from grasp_runtime.config import DEFAULT_ENDPOINT, add_zenoh_args, config_from_args, make_config
 
 
 def _get(conf, key):
