@@ -24,7 +24,7 @@ REQUEST: dict[tuple[str, str], int] = {
     ("sim", "execute"): 4 * MIB,  # 60,000 samples x 4 joints as msgpack floats is 2.3 MB
     ("detector", "detect"): 1 * MIB,
     ("angle", "estimate"): 1 * MIB,
-    ("angle", "reload"): 16 * KIB,
+    ("angle", "reload"): 3 * MIB + 16 * KIB,  # a checkpoint (MAX_CHECKPOINT) and its fields
     ("planner", "grasp"): 64 * KIB,
 }
 
@@ -32,7 +32,7 @@ REQUEST: dict[tuple[str, str], int] = {
 PROCESS: dict[str, int] = {
     "sim": 4 * MIB + FRAMING,
     "detector": FRAME + FRAMING,
-    "angle": 1 * MIB + FRAMING,
+    "angle": 3 * MIB + 16 * KIB + FRAMING,  # its largest input is a reload checkpoint
     "planner": FRAME + FRAMING,  # its largest input is a captured frame
     "operator": FRAME + FRAMING,
     "router": 4 * MIB + FRAMING,
