@@ -24,13 +24,13 @@ import zenoh
 
 from grasp_bus import keys
 from grasp_bus.messages import (
+    CameraModel,
     CaptureRequest,
     DetectReply,
     DetectRequest,
     Frame,
     decode,
     encode,
-    frame_camera_height,
 )
 from grasp_detector.detect import DEFAULT_TTA, add_verifier_arg
 from grasp_ops.launch import Proc, start_router, start_service
@@ -60,11 +60,11 @@ def in_process(
     n: int,
     verifier: str | None = "default",
     tta: str = DEFAULT_TTA,
-    heights: list[float] | None = None,
+    cameras: list[CameraModel] | None = None,
 ) -> dict:
     """Median/p99 of detector.detect() in this process, at 1 and 2 torch threads.
 
-    ``heights``: each image's camera height above the table (m), for a metric verifier.
+    ``cameras``: each image's camera (its Frame's), for a metric verifier.
     """
     from grasp_detector.detect import make_detector
 
@@ -76,13 +76,13 @@ def in_process(
             import torch
 
             torch.set_num_threads(t)
-        hs = heights or [None] * len(images)
-        for im, h in zip(images[:3], hs[:3], strict=True):
-            det.detect(im, camera_height=h)
+        cams = cameras or [None] * len(images)
+        for im, cam in zip(images[:3], cams[:3], strict=True):
+            det.detect(im, camera=cam)
         ms = []
         for i in range(n):
             t0 = time.perf_counter()
-            det.detect(images[i % len(images)], camera_height=hs[i % len(images)])
+            det.detect(images[i % len(images)], camera=cams[i % len(images)])
             ms.append((time.perf_counter() - t0) * 1000)
         out[f"threads_{t}"] = {"ms_p50": _pct(ms, 50), "ms_p99": _pct(ms, 99)}
     return out
@@ -228,7 +228,7 @@ def main(argv: list[str] | None = None) -> int:
             frames = _frames(s, endpoint, tmp, args.secure, started, names)
             own_sim = len(frames) > 1
             images = [image_to_array(f.image).copy() for f in frames]
-            heights = [frame_camera_height(f) for f in frames]
+            cams = [f.camera for f in frames]
             out["in_process"] = in_process(
                 args.model,
                 args.weights,
@@ -236,7 +236,7 @@ def main(argv: list[str] | None = None) -> int:
                 args.iterations,
                 args.verifier,
                 args.tta,
-                heights,
+                cams,
             )
             if not alive_instances(s, "detector"):
                 extra = ["--model", args.model, "--threads", str(args.detector_threads), "--stream"]

@@ -36,7 +36,7 @@ from grasp_detector_train.figures import write_figures
 from grasp_detector_train.hardcases import case_figure, case_metrics, recall_by_truncation
 from grasp_detector_train.metrics import (
     TRUNCATION_IGNORE,
-    camera_heights,
+    cameras,
     metrics_on_distractors,
     metrics_on_test_set,
     run_detector,
@@ -98,7 +98,7 @@ def evaluate_hard_cases(
     for k, case in enumerate(HARD_CASES):
         s = hard_case_seed(seed, k)
         data = load_split(generate(n, s, tmp / f"hard_{case}", 0.3, case), "test")
-        preds, _ = run_detector(detector, data.images, camera_heights(data))
+        preds, _ = run_detector(detector, data.images, cameras(data))
         m = case_metrics(data, preds, threshold) | {"seed": s}
         if out_dir is not None:
             out_dir.mkdir(parents=True, exist_ok=True)
@@ -118,12 +118,12 @@ def evaluate_detector(
     truncation_ignore: float | None = TRUNCATION_IGNORE,
 ) -> dict:
     """Every metric of one detector on a test set and a distractor set (and the figures)."""
-    preds, ms = run_detector(detector, data.images, camera_heights(data))
+    preds, ms = run_detector(detector, data.images, cameras(data))
     headline, detail = metrics_on_test_set(data, preds, threshold, truncation_ignore)
     res: dict = dict(headline)
     dpreds = None
     if distractor_data is not None:
-        dpreds, _ = run_detector(detector, distractor_data.images, camera_heights(distractor_data))
+        dpreds, _ = run_detector(detector, distractor_data.images, cameras(distractor_data))
         res |= metrics_on_distractors(distractor_data, dpreds, threshold, truncation_ignore)
     res |= {"model": detector.model_id, "score_threshold": threshold}
     res["recall_by_truncation"] = recall_by_truncation(data, preds, threshold)

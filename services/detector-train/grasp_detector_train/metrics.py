@@ -22,6 +22,7 @@ import time
 
 import numpy as np
 
+from grasp_bus.messages import CameraModel
 from grasp_detector.boxes import ioa, iou
 from grasp_detector.detect import Detector
 from grasp_detector.model import CLASSES
@@ -107,23 +108,25 @@ def coco_with_ignore(data, truncation_ignore: float | None) -> tuple[dict, int]:
     return data.coco | {"annotations": anns}, n
 
 
-def camera_heights(data) -> list[float | None]:
-    """Each image's camera height above the table (m) from its record (None if unrecorded)."""
-    return [r.get("camera_height") for r in data.records]
+def cameras(data) -> list[CameraModel | None]:
+    """Each image's camera from its record (grasp_sim.camera.record_camera; None if unknown)."""
+    from grasp_sim.camera import record_camera
+
+    return [record_camera(r) for r in data.records]
 
 
 def run_detector(
-    detector: Detector, images: list[np.ndarray], heights: list[float | None] | None = None
+    detector: Detector, images: list[np.ndarray], cams: list[CameraModel | None] | None = None
 ) -> tuple[list[dict], list[float]]:
     """All detections (no threshold) of every image as arrays, and per-image latency in ms.
 
-    ``heights``: each image's camera height (camera_heights), for a metric verifier.
+    ``cams``: each image's camera (cameras), for a metric verifier.
     """
     out, ms = [], []
-    heights = heights if heights is not None else [None] * len(images)
-    for im, h in zip(images, heights, strict=True):
+    cams = cams if cams is not None else [None] * len(images)
+    for im, cam in zip(images, cams, strict=True):
         t = time.perf_counter()
-        dets = detector.detect(im, score_threshold=0.0, camera_height=h)
+        dets = detector.detect(im, score_threshold=0.0, camera=cam)
         ms.append((time.perf_counter() - t) * 1000)
         out.append(
             {

@@ -41,6 +41,7 @@ from pathlib import Path
 import numpy as np
 from tqdm import tqdm
 
+from grasp_bus.messages import CameraModel
 from grasp_detector.boxes import iou
 
 log = logging.getLogger("grasp-detector.mine")
@@ -108,7 +109,7 @@ class Miner:
         self.det = FasterRCNNDetector(weights, verifier=verifier, tta="flips")
         self.model_id = self.det.model_id
 
-    def outputs(self, rgb: np.ndarray, camera_height: float | None = None) -> tuple[dict, dict]:
+    def outputs(self, rgb: np.ndarray, camera: CameraModel | None = None) -> tuple[dict, dict]:
         """(Faster R-CNN alone after per-class NMS, the pair) for one RGB frame."""
         import torch
 
@@ -117,14 +118,14 @@ class Miner:
         d = self.det
         with d._lock, torch.inference_mode():
             merged = d.network_output(rgb)
-            return class_nms(merged), d._rescore(
-                rgb, merged, d.verifier, camera_height=camera_height
-            )
+            return class_nms(merged), d._rescore(rgb, merged, d.verifier, camera=camera)
 
 
 def mine(root: Path, miner: Miner, min_score: float, progress: bool = True) -> dict:
     """Write ``false_boxes`` into every record of ``root``'s splits; a summary."""
     import cv2
+
+    from grasp_sim.camera import record_camera
 
     summary = {"data": str(root), "images": 0, "false_boxes": 0, "images_with_any": 0}
     summary["missed_boxes"] = 0
@@ -140,7 +141,7 @@ def mine(root: Path, miner: Miner, min_score: float, progress: bool = True) -> d
             bgr = cv2.imread(str(root / im["file_name"]), cv2.IMREAD_COLOR)
             if bgr is None:
                 raise FileNotFoundError(f"cannot read {root / im['file_name']}")
-            raw, pair = miner.outputs(cv2.cvtColor(bgr, cv2.COLOR_BGR2RGB), im.get("camera_height"))
+            raw, pair = miner.outputs(cv2.cvtColor(bgr, cv2.COLOR_BGR2RGB), record_camera(im))
             found = false_boxes(raw, pair, _object_boxes(im, anns[im["id"]]), min_score)
             im["false_boxes"] = [[round(float(v), 1) for v in b] for b in found]
             im["missed_boxes"] = missed_boxes(pair, anns[im["id"]])

@@ -28,13 +28,13 @@ import torch
 from torch.nn import functional as F
 from tqdm import tqdm
 
+from grasp_bus.messages import camera_height
 from grasp_detector.boxes import iou, jitter
 from grasp_detector.checkpoint import save_verifier
 from grasp_detector.verifier import (
     CONTEXT,
     CROP,
     DEFAULT_VERIFIER,
-    FX,
     LABELS,
     UNKNOWN,
     WIDTHS,
@@ -53,6 +53,7 @@ from grasp_detector_train.engine import (
     concat_sets,
     load_split,
 )
+from grasp_sim.camera import record_camera
 
 log = logging.getLogger("grasp-detector.verifier")
 
@@ -166,20 +167,21 @@ def augment(
 def image_min_sides(data: DetectionSet, metric: float) -> np.ndarray:
     """Each image's narrowest crop (px) for a ``metric`` window (zeros without one).
 
-    The window needs each image's ``camera_height``; a dataset made before it was recorded
-    cannot train a ``--metric`` verifier, and says so.
+    The window needs each image's camera (grasp_sim.camera.record_camera: its height and
+    focal length); a dataset made before the height was recorded cannot train a
+    ``--metric`` verifier, and says so.
     """
     if not metric:
         return np.zeros(len(data))
     out = np.zeros(len(data))
     for i, rec in enumerate(data.records):
-        h = rec.get("camera_height")
-        if h is None:
+        cam = record_camera(rec)
+        if cam is None:
             raise SystemExit(
                 f"image {rec.get('file_name', i)} has no camera_height: --metric needs "
                 "datasets made by this version of python -m grasp_sim.dataset detection"
             )
-        out[i] = metric_side(float(h), metric, FX * data.images[i].shape[1] / 224)
+        out[i] = metric_side(camera_height(cam), metric, cam.fx)
     return out
 
 

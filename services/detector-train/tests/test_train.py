@@ -103,6 +103,7 @@ def test_metric_verifier_trains_on_camera_heights_and_needs_one_to_serve(tmp_pat
     from grasp_detector.checkpoint import load_verifier
     from grasp_detector.verifier import metric_side
     from grasp_detector_train.verifier_train import main
+    from grasp_sim.camera import record_camera
     from grasp_sim.dataset import make_detection
 
     data = tmp_path / "data"
@@ -116,16 +117,18 @@ def test_metric_verifier_trains_on_camera_heights_and_needs_one_to_serve(tmp_pat
     assert ver.metric == 0.075 and ver.meta["args"]["metric"] == 0.075
     rgb = np.zeros((224, 224, 3), np.uint8)
     box = np.array([[100, 100, 120, 120]], np.float32)
-    with pytest.raises(ValueError, match="needs the camera's height above the table"):
+    with pytest.raises(ValueError, match="needs the image's camera"):
         ver.probabilities(rgb, box)
-    assert ver.probabilities(rgb, box, camera_height=0.35).shape == (1, 5)
+    cam = record_camera(json.loads((data / "train.json").read_text())["images"][0])
+    assert ver.probabilities(rgb, box, camera=cam).shape == (1, 5)
     # at 0.35 m the window is wider than 1.3 x a 20 px box: the crop is metric
-    assert metric_side(0.35, 0.075) > 1.3 * 20
+    assert metric_side(0.35, 0.075, cam.fx) > 1.3 * 20
     # a dataset made before camera_height was recorded cannot train one, and says so
     for split in ("train", "test"):
         js = json.loads((data / f"{split}.json").read_text())
         for r in js["images"]:
             r.pop("camera_height")
+            r.pop("camera")
         (data / f"{split}.json").write_text(json.dumps(js))
     with pytest.raises(SystemExit, match="has no camera_height: --metric needs"):
         main(args)

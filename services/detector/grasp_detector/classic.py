@@ -22,7 +22,13 @@ from dataclasses import dataclass
 import cv2
 import numpy as np
 
-from grasp_bus.messages import OBJECT_NAMES, Detection
+from grasp_bus.messages import (
+    OBJECT_NAMES,
+    SCORE_THRESHOLD,
+    VERIFIED_NONE,
+    CameraModel,
+    Detection,
+)
 
 MODEL_ID = "classic-opencv-v1"
 CLASSES = OBJECT_NAMES
@@ -167,19 +173,23 @@ class ClassicDetector:
 
     model_id = MODEL_ID
 
-    def __init__(self, score_threshold: float = 0.5, min_area: float = 60.0) -> None:
+    def __init__(self, score_threshold: float = SCORE_THRESHOLD, min_area: float = 60.0) -> None:
         self.score_threshold = score_threshold
         self.min_area = min_area
+
+    def verification(self, camera: CameraModel | None) -> str:
+        """Always "none": nothing re-reads the blobs."""
+        return VERIFIED_NONE
 
     def detect(
         self,
         rgb: np.ndarray,
         score_threshold: float | None = None,
-        camera_height: float | None = None,
+        camera: CameraModel | None = None,
     ) -> list[Detection]:
         """Detections at or above ``score_threshold`` (default: the detector's), best first.
 
-        ``camera_height`` is accepted for the Detector contract; colour blobs ignore it.
+        ``camera`` is accepted for the Detector contract; colour blobs ignore it.
         """
         thr = self.score_threshold if score_threshold is None else score_threshold
         if rgb.dtype != np.uint8 or rgb.ndim != 3 or rgb.shape[2] != 3:

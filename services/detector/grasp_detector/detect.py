@@ -1,6 +1,6 @@
 """The detector contract shared by the service, the evaluation and the benchmark.
 
-A detector turns one uint8 RGB 224x224 image into grasp_bus Detections (label, score,
+A detector turns one uint8 RGB image (the sim's frame size) into grasp_bus Detections (label, score,
 box x1 y1 x2 y2 in pixels) and names itself with a model id. Two implement it: the Faster
 R-CNN (faster_rcnn) and the classic OpenCV pipeline (grasp_detector.classic).
 """
@@ -16,10 +16,17 @@ from typing import Protocol
 
 import numpy as np
 
-from grasp_bus.messages import Detection
+from grasp_bus.messages import (
+    SCORE_THRESHOLD,
+    VERIFIED_METRIC,
+    VERIFIED_NO_CAMERA,
+    VERIFIED_NONE,
+    CameraModel,
+    Detection,
+)
 
 MODELS = ("faster-rcnn", "classic")
-DEFAULT_SCORE_THRESHOLD = 0.5
+DEFAULT_SCORE_THRESHOLD = SCORE_THRESHOLD  # the contract's, defined once
 TTA = ("flips", "none")  # test-time views of the Faster R-CNN (and its verifier)
 DEFAULT_TTA = "flips"
 
@@ -33,13 +40,17 @@ class Detector(Protocol):
         self,
         rgb: np.ndarray,
         score_threshold: float | None = None,
-        camera_height: float | None = None,
+        camera: CameraModel | None = None,
     ) -> list[Detection]:
         """Detections in one uint8 RGB image, best first, at or above the threshold.
 
-        ``camera_height``: the camera's height above the table (m), for detectors that read
-        sizes in metres (a ``--metric`` verifier); others ignore it.
+        ``camera``: the image's camera (focal length, height above the table), for detectors
+        that read sizes in metres (a ``--metric`` verifier); without it they answer alone.
         """
+        ...
+
+    def verification(self, camera: CameraModel | None) -> str:
+        """How detect() checks its boxes for an image with this camera (DetectReply's)."""
         ...
 
 
@@ -127,12 +138,29 @@ class FasterRCNNDetector:
         outs = [{k: v.numpy() for k, v in o.items()} for o in self.model(xs)]
         return merge_flipped(outs, rgb.shape[1], rgb.shape[0]) if self.flips else outs[0]
 
-    def raw(self, rgb: np.ndarray, camera_height: float | None = None) -> dict[str, np.ndarray]:
-        """All of the model's detections (score >= its box_score_thresh) as numpy arrays."""
+    def verification(self, camera: CameraModel | None) -> str:
+        """How raw() checks the boxes of an image with this camera (DetectReply.verification).
+
+        "metric" where the verifier rescores, "no_camera" where it needs a camera and has none
+        (the Faster R-CNN answers alone), "none" without a verifier.
+        """
+        if self.verifier is None:
+            return VERIFIED_NONE
+        if camera is None and self.verifier.needs_camera:
+            return VERIFIED_NO_CAMERA
+        return VERIFIED_METRIC
+
+    def raw(self, rgb: np.ndarray, camera: CameraModel | None = None) -> dict[str, np.ndarray]:
+        """All of the model's detections (score >= its box_score_thresh) as numpy arrays.
+
+        Without a ``camera`` a metric verifier cannot read the crops in metres: the Faster
+        R-CNN's own boxes and scores are returned (verification() says "no_camera").
+        """
+        verify = self.verification(camera) == VERIFIED_METRIC
         with self._lock, self._torch.inference_mode():
             out = self.network_output(rgb)
-            if self.verifier is not None:
-                out = self._rescore(rgb, out, self.verifier, camera_height=camera_height)
+            if verify:
+                out = self._rescore(rgb, out, self.verifier, camera=camera)
             elif self.flips:
                 out = class_nms(out)
         return out
@@ -141,14 +169,14 @@ class FasterRCNNDetector:
         self,
         rgb: np.ndarray,
         score_threshold: float | None = None,
-        camera_height: float | None = None,
+        camera: CameraModel | None = None,
     ) -> list[Detection]:
         """Detections at or above ``score_threshold`` (default: the detector's), best first.
 
-        ValueError if the verifier reads metric crops and ``camera_height`` is missing.
+        ``camera``: the image's, for the metric verifier (without it: the Faster R-CNN alone).
         """
         thr = self.score_threshold if score_threshold is None else score_threshold
-        r = self.raw(rgb, camera_height)
+        r = self.raw(rgb, camera)
         return [
             Detection(
                 label=self.classes[int(lab) - 1],

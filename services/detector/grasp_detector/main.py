@@ -5,6 +5,7 @@ from __future__ import annotations
 import argparse
 import logging
 
+from grasp_bus.messages import CameraModel
 from grasp_detector.detect import (
     DEFAULT_SCORE_THRESHOLD,
     MODELS,
@@ -84,7 +85,8 @@ def main(argv: list[str] | None = None) -> int:
     import numpy as np
 
     from grasp_detector.detect import make_detector
-    from grasp_detector.service import IMAGE_SIZE, DetectorService
+    from grasp_detector.model import IMAGE_SIZE
+    from grasp_detector.service import DetectorService
 
     errors: tuple[type[Exception], ...] = (ValueError,)
     if args.model == "faster-rcnn":
@@ -98,8 +100,8 @@ def main(argv: list[str] | None = None) -> int:
     except errors as err:
         log.error("cannot start: %s", err)
         return 1
-    # warm-up (the first call is slow), at a typical observation height for a metric verifier
-    detector.detect(np.zeros((IMAGE_SIZE, IMAGE_SIZE, 3), np.uint8), camera_height=0.35)
+    # warm-up (the first call is slow), through the verifier too: a camera above the table
+    detector.detect(np.zeros((IMAGE_SIZE, IMAGE_SIZE, 3), np.uint8), camera=_warmup_camera())
     log.info("model %s (score >= %.2f)", detector.model_id, args.score_threshold)
     stream_detector = (
         detector.with_tta(args.stream_tta) if isinstance(detector, FasterRCNNDetector) else detector
@@ -117,6 +119,20 @@ def main(argv: list[str] | None = None) -> int:
         "grasp-detector",
         f"{args.model}, stream {'on' if args.stream else 'off'}, {args.threads} thread(s)",
     )
+
+
+def _warmup_camera() -> CameraModel:
+    """A camera looking straight down from a typical observation height (0.35 m).
+
+    Only the warm-up uses it: its focal length is any plausible one (the image is black).
+    """
+    from grasp_detector.model import IMAGE_SIZE
+
+    c = IMAGE_SIZE / 2
+    return CameraModel(
+        fx=float(IMAGE_SIZE), fy=float(IMAGE_SIZE), cx=c, cy=c, width=IMAGE_SIZE,
+        height=IMAGE_SIZE, position=[0.0, 0.0, 0.35], rotation=[1, 0, 0, 0, 1, 0, 0, 0, 1],
+    )  # fmt: skip
 
 
 if __name__ == "__main__":

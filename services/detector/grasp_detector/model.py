@@ -1,7 +1,7 @@
 """Faster R-CNN as the paper describes it: backbone, RPN with anchors, RoI pooling, FC heads.
 
 Built on torchvision's FasterRCNN. ``compact`` (the default) is a small from-scratch backbone
-sized for real time on a CPU at the sim's native 224x224: conv/BN/ReLU stages to stride 8
+sized for real time on a CPU at the sim's native frame size (FRAME_SIZE, 224x224): conv/BN/ReLU stages to stride 8
 with stride-16 context added back, a light RPN head, anchors matched to the 15-80 px objects
 of the gripper camera, few proposals at test time. ``vgg16`` is the paper's variant (VGG16
 conv layers to conv5_3, stride 16, 512 channels, the original Faster R-CNN head sizes).
@@ -25,11 +25,11 @@ from torchvision.models.detection.roi_heads import RoIHeads
 from torchvision.models.detection.transform import GeneralizedRCNNTransform
 from torchvision.ops import MultiScaleRoIAlign, box_iou
 
-from grasp_bus.messages import OBJECT_NAMES
+from grasp_bus.messages import FRAME_SIZE, OBJECT_NAMES
 
 CLASSES = OBJECT_NAMES  # label i+1; 0 is background
 BACKBONES = ("compact", "vgg16")
-IMAGE_SIZE = 224
+IMAGE_SIZE = FRAME_SIZE  # the networks' native input: the sim's frames (the contract's)
 WEIGHTS_DIR = Path(__file__).resolve().parent / "weights"
 DEFAULT_WEIGHTS = WEIGHTS_DIR / "detector.pt"
 

@@ -1,9 +1,12 @@
 """grasp-detector on the bus: answers detect queries and, in stream mode, detects on frames.
 
-Query ``grasp/detector/v3/detect``: DetectRequest (an rgb8 224x224 or JPEG image) ->
-DetectReply (class, score, box in pixels, model id, inference time). A wrong size, shape
-or encoding, bytes that do not decode, or an oversized payload get an error reply that
-says which; the service keeps serving.
+Query ``grasp/detector/v3/detect``: DetectRequest (an rgb8 or JPEG image of the sim's frame
+size, and optionally the camera that took it) -> DetectReply (class, score, box in pixels,
+model id, inference time, and ``verification``: "metric" where the verifier read each box in
+metres from the request's camera, "no_camera" where the request had none and the detector
+answered alone, "none" for a detector without a verifier). A wrong size, shape or encoding,
+a camera of another size than the image, bytes that do not decode, or an oversized payload
+get an error reply that says which; the service keeps serving.
 
 Stream mode: subscribes to ``grasp/sim/v3/frame`` and publishes a DetectReply per processed
 frame on ``grasp/detector/v3/detections`` (congestion control DROP). Only the latest frame
@@ -25,17 +28,18 @@ import uuid
 import numpy as np
 import zenoh
 
-from grasp_bus import keys
+from grasp_bus import keys, limits
 from grasp_bus.errors import BusError, ErrorCode
 from grasp_bus.messages import (
+    CameraModel,
     DetectReply,
     DetectRequest,
     Frame,
     Image,
     decode,
-    frame_camera_height,
 )
 from grasp_detector.detect import Detector
+from grasp_detector.model import IMAGE_SIZE
 from grasp_robotics.images import image_to_array
 from grasp_runtime import publish
 from grasp_runtime.presence import Presence
@@ -43,9 +47,8 @@ from grasp_runtime.server import Handler, Service
 
 log = logging.getLogger("grasp-detector")
 
-IMAGE_SIZE = 224
-# an rgb8 224x224 frame is 150 KB; a JPEG is smaller: 1 MiB leaves room and stops abuse early
-MAX_PAYLOAD = 1024 * 1024
+# an rgb8 frame is 150 KB; a JPEG is smaller: the contract's limit leaves room and stops abuse
+MAX_PAYLOAD = limits.request_limit("detector", "detect")
 
 
 def image_array(image: Image, size: int = IMAGE_SIZE) -> np.ndarray:
@@ -136,17 +139,19 @@ class DetectorService:
         stamp: float = 0.0,
         min_score: float | None = None,
         detector: Detector | None = None,
-        camera_height: float | None = None,
+        camera: CameraModel | None = None,
     ) -> DetectReply:
         """Detect in one image (down to ``min_score`` if given) and wrap the result as a reply.
 
-        A bad_request BusError where the detector needs the camera height and has none.
+        ``camera`` (the image's) lets a metric verifier read the boxes in metres; without it
+        the detector answers alone and the reply says so (``verification``). A bad_request
+        BusError where the detector refuses what the request holds.
         """
         detector = detector or self.detector
         t = time.perf_counter()
         try:
-            dets = detector.detect(rgb, min_score, camera_height=camera_height)
-        except ValueError as err:  # what the request lacks (the image itself was validated)
+            dets = detector.detect(rgb, min_score, camera=camera)
+        except ValueError as err:  # what the request holds (the image itself was validated)
             raise BusError(ErrorCode.BAD_REQUEST, str(err), service="detector") from None
         ms = (time.perf_counter() - t) * 1000
         return DetectReply(
@@ -155,6 +160,7 @@ class DetectorService:
             seq=seq,
             inference_ms=round(ms, 3),
             stamp=stamp,
+            verification=detector.verification(camera),
         )
 
     def on_detect(self, req: DetectRequest) -> DetectReply:
@@ -169,7 +175,7 @@ class DetectorService:
                 seq=req.seq,
                 stamp=req.image.stamp,
                 min_score=req.min_score,
-                camera_height=req.camera_height,
+                camera=req.camera,
             )
         finally:
             with self._lock:
@@ -220,7 +226,7 @@ class DetectorService:
                     seq=frame.seq,
                     stamp=frame.stamp,
                     detector=self.stream_detector,
-                    camera_height=frame_camera_height(frame),
+                    camera=frame.camera,
                 )
                 publish.put(self._pub, reply)
                 with self._lock:

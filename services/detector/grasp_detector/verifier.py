@@ -26,6 +26,7 @@ from torch import nn
 from torch.nn import functional as F
 from torchvision.ops import nms
 
+from grasp_bus.messages import CameraModel, camera_height
 from grasp_detector.model import CLASSES, WEIGHTS_DIR
 
 CROP = 32
@@ -35,9 +36,8 @@ LABELS = ("background", *CLASSES, "unknown")  # verifier classes; 0 and 4 reject
 UNKNOWN = len(LABELS) - 1
 GEOMETRY = 4  # box_geometry's features
 VIEWS = 4  # dihedral views a crop is averaged over at test time (detect's tta="flips")
-# --metric crops (verifier_train): the gripper camera's focal length in px at 224 px wide (the
-# sim's 58-degree vertical field of view) and the height above the table the window is measured at
-FX = 202.05
+# --metric crops: the height above the table the window is measured at (the focal length is the
+# image's own camera's, DetectRequest.camera)
 METRIC_DEPTH = 0.03
 DEFAULT_VERIFIER = WEIGHTS_DIR / "verifier.pt"
 # the served verifiers, averaged (VerifierEnsemble): 8 + 7 min, with the 30-min Faster R-CNN
@@ -45,16 +45,19 @@ DEFAULT_VERIFIER = WEIGHTS_DIR / "verifier.pt"
 DEFAULT_VERIFIERS = (DEFAULT_VERIFIER, WEIGHTS_DIR / "verifier2.pt")
 
 
-def metric_side(camera_height: float, metric: float, fx: float = FX) -> float:
+def metric_side(height: float, metric: float, fx: float) -> float:
     """Pixels that ``metric`` metres span at ``METRIC_DEPTH`` above the table, seen from above.
 
+    ``height``: the camera's above the table (m); ``fx``: its focal length (px).
     A crop at least this wide shows every object no larger than ``metric`` at its true size
     relative to the others: a cylinder's top, a flat disc and a ball of one size in pixels
     then differ in the crop as they do on the table (issue 15: a fixed crop hid this).
     """
-    depth = camera_height - METRIC_DEPTH
+    depth = height - METRIC_DEPTH
     if not np.isfinite(depth) or depth <= 0.01:
-        raise ValueError(f"camera height {camera_height} m is not above the objects")
+        raise ValueError(f"camera height {height} m is not above the objects")
+    if not np.isfinite(fx) or fx <= 0:
+        raise ValueError(f"focal length {fx} px is not positive")
     return fx * metric / depth
 
 
@@ -164,9 +167,10 @@ class VerifierNet(nn.Module):
         return self.head(f)
 
 
-def box_geometry(boxes: np.ndarray, size: int = 224) -> np.ndarray:
+def box_geometry(boxes: np.ndarray, size: int) -> np.ndarray:
     """(N, GEOMETRY) float32: box centre offset from the frame's centre and side lengths.
 
+    ``size``: the frame's width (px).
     In units of half the frame (so -1..1 across it). A crop is scaled to a fixed size, which
     hides how big the object looks and where it lies; from above a cylinder is a disc like an
     unknown one, and near the border its side wall shows, like a lying capsule's. Where and
@@ -234,16 +238,17 @@ class Verifier:
 
     @torch.inference_mode()
     def probabilities(
-        self, rgb: np.ndarray, boxes: np.ndarray, camera_height: float | None = None
+        self, rgb: np.ndarray, boxes: np.ndarray, camera: CameraModel | None = None
     ) -> np.ndarray:
         """(N, 5) class probabilities (LABELS order) of the boxes in one image.
 
-        ``camera_height`` (m above the table) is needed by a ``--metric`` checkpoint.
+        ``camera`` (the image's: focal length and height above the table) is needed by a
+        ``--metric`` checkpoint.
         """
         if len(boxes) == 0:
             return np.zeros((0, len(LABELS)), np.float32)
         g = box_geometry(boxes, rgb.shape[1])
-        side = self.min_side(rgb, camera_height)
+        side = self.min_side(camera)
         x = to_batch(
             crop_boxes(rgb, boxes, self.net.crop, self.context, side, self.net.box_channel)
         )
@@ -262,20 +267,20 @@ class Verifier:
         return float(self.meta.get("metric") or 0.0)
 
     @property
-    def needs_camera_height(self) -> bool:
-        """Whether every image must come with the camera's height (a metric window)."""
+    def needs_camera(self) -> bool:
+        """Whether every image must come with its camera (a metric window)."""
         return bool(self.metric)
 
-    def min_side(self, rgb: np.ndarray, camera_height: float | None) -> float:
+    def min_side(self, camera: CameraModel | None) -> float:
         """The narrowest crop (px) for this image: metric_side, or 0 without a window."""
         if not self.metric:
             return 0.0
-        if camera_height is None:
+        if camera is None:
             raise ValueError(
                 f"verifier {self.model_id} crops a {self.metric} m window and needs the "
-                "camera's height above the table (DetectRequest.camera_height)"
+                "image's camera (DetectRequest.camera)"
             )
-        return metric_side(camera_height, self.metric, FX * rgb.shape[1] / 224)
+        return metric_side(camera_height(camera), self.metric, camera.fx)
 
 
 @dataclass
@@ -299,9 +304,9 @@ class VerifierEnsemble:
         self.members = tuple(replace(m, views=self.views) for m in self.members)
 
     @property
-    def needs_camera_height(self) -> bool:
+    def needs_camera(self) -> bool:
         """Whether any member reads metric crops."""
-        return any(m.needs_camera_height for m in self.members)
+        return any(m.needs_camera for m in self.members)
 
     @property
     def model_id(self) -> str:
@@ -309,10 +314,10 @@ class VerifierEnsemble:
         return "+".join(m.model_id for m in self.members)
 
     def probabilities(
-        self, rgb: np.ndarray, boxes: np.ndarray, camera_height: float | None = None
+        self, rgb: np.ndarray, boxes: np.ndarray, camera: CameraModel | None = None
     ) -> np.ndarray:
         """(N, 5) class probabilities: the mean of the members' (each with its own crop)."""
-        return np.mean([m.probabilities(rgb, boxes, camera_height) for m in self.members], axis=0)
+        return np.mean([m.probabilities(rgb, boxes, camera) for m in self.members], axis=0)
 
 
 def rescore(
@@ -320,7 +325,7 @@ def rescore(
     out: dict[str, np.ndarray],
     verifier: Verifier | VerifierEnsemble,
     nms_iou: float = 0.5,
-    camera_height: float | None = None,
+    camera: CameraModel | None = None,
 ) -> dict[str, np.ndarray]:
     """Rescore a detector's raw output with the verifier; class-agnostic NMS.
 
@@ -336,11 +341,11 @@ def rescore(
     IoU >= ``nms_iou`` are dropped, since the detector may have boxed one object once per
     class.
     """
-    if camera_height is None and verifier.needs_camera_height:
+    if camera is None and verifier.needs_camera:
         # checked before the boxes, so an empty frame is refused like any other
         raise ValueError(
-            f"verifier {verifier.model_id} reads metric crops and needs the camera's height "
-            "above the table (DetectRequest.camera_height)"
+            f"verifier {verifier.model_id} reads metric crops and needs the image's camera "
+            "(DetectRequest.camera)"
         )
     boxes = np.asarray(out["boxes"], np.float32).reshape(-1, 4)
     if len(boxes) == 0:
@@ -349,7 +354,7 @@ def rescore(
             "labels": np.zeros(0, np.int64),
             "scores": np.zeros(0, np.float32),
         }
-    p = verifier.probabilities(rgb, boxes, camera_height)[:, 1 : 1 + len(CLASSES)]
+    p = verifier.probabilities(rgb, boxes, camera)[:, 1 : 1 + len(CLASSES)]
     labels = np.asarray(out["labels"], np.int64)
     scores = p.max(axis=1).astype(np.float32)
     disagree = p.argmax(axis=1) + 1 != labels

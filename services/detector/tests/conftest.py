@@ -41,16 +41,15 @@ def render_scene():
 
 
 @pytest.fixture(scope="session")
-def observation_height():
-    """The camera's height above the table at the observation pose (m): the served
-    verifier reads crops in metres and needs it with every image (DetectRequest.camera_height)."""
+def observation_camera():
+    """The sim's CameraModel at the observation pose: the served verifier reads crops in
+    metres (its height and focal length) and needs it with every image (DetectRequest.camera)."""
     import mujoco
 
-    from grasp_sim.catalogue import TABLE_TOP_Z
     from grasp_sim.world import World
 
     world = World()
     world.reset(0)
     world.teleport_arm(world.observation_pose())
     mujoco.mj_forward(world.model, world.data)
-    return float(world.camera_pose()[0][2]) - TABLE_TOP_Z
+    return world.camera_model()

@@ -2,6 +2,7 @@
 
 import numpy as np
 import pytest
+import torch
 
 from grasp_detector.boxes import iou
 from grasp_detector.detect import FasterRCNNDetector, make_detector
@@ -49,7 +50,7 @@ def test_finds_the_three_objects_in_a_seeded_scene(render_scene, detector, seed)
         assert iou(np.array([d.box]), truth[d.label][None])[0, 0] > 0.8, (d, truth[d.label])
 
 
-def test_ignores_unknown_objects(render_scene, served, observation_height):
+def test_ignores_unknown_objects(render_scene, served, observation_camera):
     """Scenes with distractors, the served detector: nothing reported on an unknown object,
     no other false positive, and none of the three objects missed (each counted on its own,
     so a false positive can never make up for a miss)."""
@@ -57,7 +58,7 @@ def test_ignores_unknown_objects(render_scene, served, observation_height):
     for seed in (21, 22, 23, 24):
         rgb, truth, unknown = render_scene(seed, distractors=2, unknown=True)
         assert set(truth) == set(CLASSES) and len(unknown) == 2, (seed, truth, unknown)
-        dets = served.detect(rgb, camera_height=observation_height)
+        dets = served.detect(rgb, camera=observation_camera)
         gt_labels = np.array([CLASSES.index(n) + 1 for n in truth])
         pairs, unmatched_gt, unmatched_det = match(
             np.array(list(truth.values())),
@@ -97,26 +98,26 @@ def test_flipped_views_map_back_to_the_frame():
     assert list(out["labels"]) == [1, 2] and np.allclose(out["scores"], [0.9, 0.7])
 
 
-def test_test_time_views_are_a_choice(served):
+def test_test_time_views_are_a_choice(served, observation_camera):
     rgb = np.zeros((224, 224, 3), np.uint8)
     one = make_detector("faster-rcnn", tta="none")
     assert one.verifier.views == 1 and not one.model_id.endswith("+flips")
     assert served.model_id == one.model_id + "+flips"
-    assert isinstance(one.detect(rgb, camera_height=0.35), list)
-    assert isinstance(served.detect(rgb, camera_height=0.35), list)
+    assert isinstance(one.detect(rgb, camera=observation_camera), list)
+    assert isinstance(served.detect(rgb, camera=observation_camera), list)
     with pytest.raises(ValueError, match="unknown test-time augmentation 'mirror'"):
         make_detector("faster-rcnn", tta="mirror")
 
 
-def test_flips_find_the_three_objects_in_a_seeded_scene(render_scene, served, observation_height):
+def test_flips_find_the_three_objects_in_a_seeded_scene(render_scene, served, observation_camera):
     rgb, truth = render_scene(7)
-    dets = served.detect(rgb, camera_height=observation_height)
+    dets = served.detect(rgb, camera=observation_camera)
     assert sorted(d.label for d in dets) == sorted(truth), dets
     for d in dets:
         assert iou(np.array([d.box]), truth[d.label][None])[0, 0] > 0.8, (d, truth[d.label])
 
 
-def test_a_one_view_twin_shares_the_networks_and_the_lock(served):
+def test_a_one_view_twin_shares_the_networks_and_the_lock(served, observation_camera):
     twin = served.with_tta("none")
     assert twin.model is served.model and twin._lock is served._lock
     members = getattr(served.verifier, "members", (served.verifier,))  # one, or an ensemble
@@ -126,6 +127,21 @@ def test_a_one_view_twin_shares_the_networks_and_the_lock(served):
     assert served.verifier.views == 4 and served.model_id.endswith("+flips")  # unchanged
     assert twin.model_id == served.model_id.removesuffix("+flips")
     rgb = np.zeros((224, 224, 3), np.uint8)
-    assert twin.raw(rgb, camera_height=0.35)["boxes"].shape[1] == 4
-    with pytest.raises(ValueError, match="needs the camera's height"):  # even with no boxes
-        twin.raw(rgb)
+    assert twin.raw(rgb, camera=observation_camera)["boxes"].shape[1] == 4
+    assert twin.verification(observation_camera) == "metric"
+
+
+def test_without_a_camera_the_faster_rcnn_answers_alone(render_scene, served, observation_camera):
+    """No camera, no metric crops: the Faster R-CNN's own boxes (its per-class NMS), and the
+    detector says so; with the camera the verifier rescores them."""
+    from grasp_detector.detect import class_nms
+
+    rgb, truth = render_scene(7)
+    assert served.verification(None) == "no_camera"
+    alone = served.raw(rgb)
+    with served._lock, torch.inference_mode():
+        want = class_nms(served.network_output(rgb))
+    np.testing.assert_allclose(alone["scores"], want["scores"])
+    assert sorted(d.label for d in served.detect(rgb)) == sorted(truth)
+    verified = served.raw(rgb, camera=observation_camera)
+    assert not np.array_equal(verified["scores"], alone["scores"])

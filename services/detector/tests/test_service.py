@@ -38,11 +38,14 @@ class StubDetector:
     def __init__(self, gate=None):
         self.gate = gate
         self.calls = 0
-        self.heights = []  # the camera_height of each call, as the service passed it
+        self.cameras = []  # the camera of each call, as the service passed it
 
-    def detect(self, rgb, score_threshold=None, camera_height=None):
+    def verification(self, camera):
+        return "metric" if camera is not None else "no_camera"
+
+    def detect(self, rgb, score_threshold=None, camera=None):
         self.calls += 1
-        self.heights.append(camera_height)
+        self.cameras.append(camera)
         if self.gate is not None:
             self.gate.wait(timeout=60)
         return [Detection(label="toroid", score=float(rgb.mean()) / 255, box=[1, 2, 3, 4])]
@@ -63,10 +66,16 @@ def service(session):
     svc.close()
 
 
+def _camera(fx=200.0, z=0.31, size=(224, 224)):
+    w, h = size
+    return CameraModel(
+        fx=fx, fy=fx, cx=w / 2, cy=h / 2, width=w, height=h, position=[0.3, 0, z],
+        rotation=[1, 0, 0, 0, 1, 0, 0, 0, 1],
+    )  # fmt: skip
+
+
 def _frame(seq, rgb=RGB, stamp=None):
-    cam = CameraModel(
-        fx=1, fy=1, cx=112, cy=112, width=224, height=224, position=[0, 0, 0], rotation=[0] * 9
-    )
+    cam = _camera(fx=150.0 + seq)
     return Frame(
         seq=seq,
         stamp=time.time() if stamp is None else stamp,
@@ -89,41 +98,59 @@ def test_detect(service, session):
     assert abs(rep.detections[0].score - RGB.mean() / 255) < 1e-6
 
 
-def test_camera_height_reaches_the_detector(service, session):
-    req = DetectRequest(image=Image.from_array(RGB), camera_height=0.31)
-    call_retry(session, keys.DETECTOR_DETECT, req, DetectReply)
-    assert service.detector.heights[-1] == 0.31
-    req.camera_height = -0.2
-    with pytest.raises(BusError) as err:
-        call_retry(session, keys.DETECTOR_DETECT, req, DetectReply)
-    assert err.value.code == ErrorCode.BAD_REQUEST
-    assert "camera_height must lie in (0, 10.0] m, got -0.2" in err.value.message
+def test_the_camera_reaches_the_detector(service, session):
+    """The request's whole camera travels to the detector, the reply says how it was used;
+    a camera that cannot have taken the image is refused naming both sizes, and one below
+    the table naming its height; the service keeps serving."""
+    cam = _camera(fx=321.5)
+    rep = call_retry(
+        session, keys.DETECTOR_DETECT, DetectRequest(image=Image.from_array(RGB), camera=cam),
+        DetectReply,
+    )  # fmt: skip
+    assert service.detector.cameras[-1] == cam and rep.verification == "metric"
+    for bad, text in [
+        (_camera(size=(320, 240)), "the camera is 320x240 but the image is 224x224"),
+        (_camera(z=-0.2), "must lie in (0, 10.0] m, got -0.2"),
+    ]:
+        with pytest.raises(BusError) as err:
+            call_retry(session, keys.DETECTOR_DETECT,
+                       DetectRequest(image=Image.from_array(RGB), camera=bad), DetectReply)  # fmt: skip
+        assert err.value.code == ErrorCode.BAD_REQUEST and text in err.value.message
+    rep = call_retry(session, keys.DETECTOR_DETECT, DetectRequest(image=Image.from_array(RGB)),
+                     DetectReply)  # fmt: skip
+    assert service.detector.cameras[-1] is None and rep.verification == "no_camera"
 
 
-def test_served_detector_needs_the_camera_height(session, request):
-    """The shipped verifier reads crops in metres: a request without the camera's height is
-    a bad request that says so (nothing guessed), and the service goes on serving."""
+def test_served_detector_with_and_without_the_camera(session, request):
+    """The shipped verifier reads crops in metres from the request's camera ("metric"); a
+    plain client with only an image still gets boxes, from the Faster R-CNN alone, and the
+    reply says so ("no_camera"); the classic detector has no verifier ("none")."""
     from grasp_detector.detect import make_detector
 
     # torchvision before MuJoCo's EGL context: the other order can crash importing triton
     detector = make_detector("faster-rcnn", tta="none")
     rgb, truth = request.getfixturevalue("render_scene")(7)
-    observation_height = request.getfixturevalue("observation_height")
+    camera = request.getfixturevalue("observation_camera")
     svc = DetectorService(session, detector, stream=False)
     try:
-        with pytest.raises(BusError) as err:
-            call_retry(session, keys.DETECTOR_DETECT, DetectRequest(image=Image.from_array(rgb)),
-                       DetectReply)  # fmt: skip
-        assert err.value.code == ErrorCode.BAD_REQUEST
-        assert "needs the camera's height above the table" in err.value.message
-        with pytest.raises(BusError, match="needs the camera's height"):  # an empty frame too
-            call_retry(session, keys.DETECTOR_DETECT,
-                       DetectRequest(image=Image.from_array(np.zeros_like(rgb))), DetectReply)  # fmt: skip
-        req = DetectRequest(image=Image.from_array(rgb), camera_height=observation_height)
+        plain = call_retry(session, keys.DETECTOR_DETECT,
+                           DetectRequest(image=Image.from_array(rgb)), DetectReply)  # fmt: skip
+        assert plain.verification == "no_camera"
+        assert sorted(d.label for d in plain.detections) == sorted(truth), plain.detections
+        req = DetectRequest(image=Image.from_array(rgb), camera=camera)
         rep = call_retry(session, keys.DETECTOR_DETECT, req, DetectReply)
+        assert rep.verification == "metric"
         assert sorted(d.label for d in rep.detections) == sorted(truth), rep.detections
+        assert [d.score for d in rep.detections] != [d.score for d in plain.detections]
     finally:
         svc.close()
+    classic = DetectorService(session, make_detector("classic"), stream=False)
+    try:
+        rep = call_retry(session, keys.DETECTOR_DETECT,
+                         DetectRequest(image=Image.from_array(rgb), camera=camera), DetectReply)  # fmt: skip
+        assert rep.verification == "none"
+    finally:
+        classic.close()
 
 
 def test_jpeg_accepted(service, session):
@@ -222,6 +249,9 @@ def test_stream_publishes_detections_for_frames(service, session):
             _wait(lambda n=seq: len(got) >= n, f"the detections of frame {seq}")
     assert [r.seq for r in got] == [1, 2, 3, 4, 5]
     assert all(r.model == "stub-v0" and r.stamp > 0 for r in got)
+    # each frame's own camera reached the detector (the fx tells them apart)
+    assert [c.fx for c in service.detector.cameras] == [151.0, 152.0, 153.0, 154.0, 155.0]
+    assert all(r.verification == "metric" for r in got)
 
 
 def test_the_stream_may_run_its_own_cheaper_detector(session):
@@ -287,7 +317,7 @@ def test_stream_keeps_only_the_latest_frame(router):
 
 def test_service_survives_a_detector_error(session):
     class Broken(StubDetector):
-        def detect(self, rgb, score_threshold=None, camera_height=None):
+        def detect(self, rgb, score_threshold=None, camera=None):
             raise RuntimeError("boom")
 
     svc = DetectorService(session, Broken(), stream=False)

@@ -233,8 +233,8 @@ def test_the_geometry_turns_with_its_crop_as_if_the_frame_had_turned(k, flip):
             return getattr(self.r, name)
 
     crop = np.zeros((1, 32, 32, 3), np.uint8)
-    _, g = augment(crop, box_geometry(box), Fixed())
-    np.testing.assert_allclose(g, box_geometry(turned), atol=1e-5)
+    _, g = augment(crop, box_geometry(box, 224), Fixed())
+    np.testing.assert_allclose(g, box_geometry(turned, 224), atol=1e-5)
 
 
 def test_a_geometry_verifier_round_trips_and_reads_place_and_size(tmp_path):
@@ -258,14 +258,14 @@ def test_dihedral_views_turn_the_box_geometry_with_the_crop():
     img = np.zeros((224, 224, 3), np.uint8)
     img[40:60, 150:190] = 255
     x = torch.from_numpy(img).permute(2, 0, 1)[None].float()
-    g = box_geometry(box)
+    g = box_geometry(box, 224)
     xs, gs = dihedral_views(x, g, 8)
     assert xs.shape == (8, 3, 224, 224) and gs.shape == (8, 4)
     for k in range(8):  # each view's geometry is that of the box in the turned frame
         frame = xs[k, 0].numpy() > 0
         ys, xx = np.nonzero(frame)
         turned = np.array([[xx.min(), ys.min(), xx.max() + 1, ys.max() + 1]], np.float32)
-        assert np.allclose(gs[k].numpy(), box_geometry(turned)[0], atol=1e-5), k
+        assert np.allclose(gs[k].numpy(), box_geometry(turned, 224)[0], atol=1e-5), k
     with pytest.raises(ValueError, match="views must be"):
         dihedral_views(x, g, 3)
 
@@ -291,25 +291,64 @@ def test_metric_crops_show_true_size():
     """With a metric window a crop is at least metric_side wide, so two discs of one pixel
     size seen from different heights differ in the crop as they do on the table, and a box
     larger than the window keeps its own context."""
-    from grasp_detector.verifier import FX, METRIC_DEPTH, metric_side
+    from grasp_detector.verifier import metric_side
 
-    # a 44 mm disc whose top is 6 cm high, from 0.35 m: its pixel size and the window
-    assert metric_side(0.35, 0.075) == pytest.approx(FX * 0.075 / (0.35 - METRIC_DEPTH))
+    fx = 200.0
     img = np.zeros((224, 224, 3), np.uint8)
     img[100:120, 100:120] = 255
     box = np.array([[100, 100, 120, 120]], np.float32)
     plain = crop_boxes(img, box, 32, 1.3)[0]
-    near = crop_boxes(img, box, 32, 1.3, metric_side(0.25, 0.075))[0]  # camera low: many px/m
-    far = crop_boxes(img, box, 32, 1.3, metric_side(0.45, 0.075))[0]
+    near = crop_boxes(img, box, 32, 1.3, metric_side(0.25, 0.075, fx))[0]  # camera low: many px/m
+    far = crop_boxes(img, box, 32, 1.3, metric_side(0.45, 0.075, fx))[0]
     white = [int((c[..., 0] > 127).sum()) for c in (plain, far, near)]
     # 20 px seen from low down is a smaller object than 20 px seen from high up, and so looks
     assert white[0] > white[1] > white[2] > 0
     big = np.array([[40, 40, 180, 180]], np.float32)
     np.testing.assert_array_equal(
-        crop_boxes(img, big, 32, 1.3, metric_side(0.35, 0.075)), crop_boxes(img, big, 32, 1.3)
+        crop_boxes(img, big, 32, 1.3, metric_side(0.35, 0.075, fx)), crop_boxes(img, big, 32, 1.3)
     )
     with pytest.raises(ValueError, match="not above the objects"):
-        metric_side(0.02, 0.075)
+        metric_side(0.02, 0.075, fx)
+    with pytest.raises(ValueError, match="focal length 0.0 px is not positive"):
+        metric_side(0.35, 0.075, 0.0)
+
+
+def test_a_metric_window_spans_what_the_sim_camera_renders():
+    """Independent of metric_side's arithmetic: the sim renders the parallelepiped (its
+    length in metres from the catalogue, its top at a known height) straight below the
+    camera at the observation pose; the pixels its rendered box spans along its length,
+    rescaled from its top's depth to METRIC_DEPTH (the pinhole ratio of depths), are what
+    metric_side gives for that length with the frame's own camera."""
+    import mujoco
+
+    from grasp_bus.messages import camera_height
+    from grasp_detector.verifier import METRIC_DEPTH, metric_side
+    from grasp_sim.catalogue import OBJECT_SPECS
+    from grasp_sim.render import FrameRenderer, mask_box, object_masks
+    from grasp_sim.world import World
+
+    world = World()
+    world.reset(7, objects=["parallelepiped"], distractors=0)
+    world.teleport_arm(world.observation_pose())
+    mujoco.mj_forward(world.model, world.data)
+    x, y = world.camera_pose()[0][:2]
+    world.reset(7, objects=["parallelepiped"], distractors=0, poses={"parallelepiped": (x, y, 0)})
+    world.teleport_arm(world.observation_pose())
+    mujoco.mj_forward(world.model, world.data)
+    cam = world.camera_model()
+    renderer = FrameRenderer(world)
+    try:
+        g = renderer.snapshot(world, segmentation=True)
+        mask = object_masks(world, renderer.render_segmentation(g))["parallelepiped"]
+    finally:
+        renderer.close()
+    x1, y1, x2, y2 = mask_box(mask)
+    spec = OBJECT_SPECS["parallelepiped"]
+    length, top = spec.size[0], spec.size[2]  # (length, width, height) in metres, on the table
+    h = camera_height(cam)
+    seen = max(x2 - x1, y2 - y1) * (h - top) / (h - METRIC_DEPTH)  # its top, at METRIC_DEPTH
+    assert 30 < seen < 80  # a sizeable object: one pixel is a few per cent
+    assert metric_side(h, length, cam.fx) == pytest.approx(seen, rel=0.04)
 
 
 def test_the_box_channel_draws_the_box_into_its_crop_and_survives_the_augment(tmp_path):
@@ -342,5 +381,15 @@ def test_the_box_channel_draws_the_box_into_its_crop_and_survives_the_augment(tm
     v = load_verifier(tmp_path / "b.pt")
     assert v.net.box_channel and v.net.features[0].in_channels == 4
     two = np.array([[100, 100, 112, 112], [90, 90, 130, 130.0]])  # both within the 56 px window
-    small, large = v.probabilities(img, two, camera_height=0.3)
+    small, large = v.probabilities(img, two, camera=_camera(0.3))
     assert not np.allclose(small, large)  # the same flat table, only the box differs
+
+
+def _camera(z: float, fx: float = 200.0):
+    """A 224 px camera ``z`` m above the table, looking straight down."""
+    from grasp_bus.messages import CameraModel
+
+    return CameraModel(
+        fx=fx, fy=fx, cx=112, cy=112, width=224, height=224, position=[0.3, 0, z],
+        rotation=[1, 0, 0, 0, 1, 0, 0, 0, 1],
+    )  # fmt: skip

@@ -18,7 +18,7 @@ from pathlib import Path
 import mujoco
 import numpy as np
 
-from grasp_bus.messages import ARM_JOINT_NAMES, GRIPPER_NAMES, OBJECT_NAMES
+from grasp_bus.messages import ARM_JOINT_NAMES, FRAME_SIZE, GRIPPER_NAMES, OBJECT_NAMES
 from grasp_bus.messages import MAX_DISTRACTORS as _CONTRACT_MAX_DISTRACTORS
 
 GRIPPERS = GRIPPER_NAMES  # the names are the contract's (grasp_bus.messages)
@@ -29,7 +29,7 @@ TABLE_MATERIALS = ("table_flat", "table_gradient", "table_checker", "table_noise
 LIGHTS = ("key", "fill")  # key light casts shadows, fill light does not
 
 ASSETS = Path(__file__).resolve().parent / "assets"
-IMAGE_SIZE = (224, 224)  # width, height of gripper_cam frames
+IMAGE_SIZE = (FRAME_SIZE, FRAME_SIZE)  # width, height of gripper_cam frames (the contract's)
 TABLE_TOP_Z = 0.0
 WORKSPACE = (0.22, 0.50, -0.16, 0.16)  # xmin, xmax, ymin, ymax of object centres
 FINGER_CLEARANCE = 0.072  # object centre to any neighbour's edge: room for open fingers

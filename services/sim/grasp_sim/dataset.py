@@ -1,8 +1,8 @@
 """Datasets as in the paper's section 2.1, generated from seeded sim scenes.
 
-detection: RGB 224x224 frames from the gripper camera with COCO boxes taken from the
-segmentation render (an occluded object gets its visible box); the last ``--test`` images
-are held out (train.json / test.json).
+detection: RGB frames (IMAGE_SIZE) from the gripper camera, each with its camera (intrinsics
+and pose), and COCO boxes taken from the segmentation render (an occluded object gets its
+visible box); the last ``--test`` images are held out (train.json / test.json).
 angle: square 50x50 crops of the parallelepiped, RGB and binary, made by grasp_robotics.crops
 (the code the live system uses), labelled with its angle in [0, 180) in the image frame.
 
@@ -19,6 +19,7 @@ import time
 from pathlib import Path
 
 import cv2
+import msgspec
 import numpy as np
 from tqdm import tqdm
 
@@ -82,6 +83,9 @@ def _image_record(
         # the camera's height above the table (m): with it a box's size in pixels is a size in
         # metres, which a crop scaled to a fixed size hides (a cylinder from above is a disc)
         "camera_height": round(float(world.camera_pose()[0][2]) - TABLE_TOP_Z, 5),
+        # the whole camera (intrinsics and pose): the detector reads the focal length from it
+        # as the service does from DetectRequest.camera (older records: camera.record_camera)
+        "camera": msgspec.to_builtins(world.camera_model(rgb.shape[1], rgb.shape[0])),
     }
     return record, list(masks.items())
 

@@ -9,6 +9,7 @@ from grasp_bus.messages import GRIPPER_NAMES
 from grasp_runtime.config import add_zenoh_args, config_from_args
 from grasp_runtime.logs import setup_logging
 from grasp_runtime.server import serve_until_signal
+from grasp_sim.catalogue import IMAGE_SIZE
 
 log = logging.getLogger("grasp-sim")
 
@@ -35,7 +36,9 @@ def build_parser() -> argparse.ArgumentParser:
         default=None,
         help="gripper of the first scene (default: drawn from the seed)",
     )
-    p.add_argument("--size", type=int, default=224, help="image width and height in pixels")
+    p.add_argument(
+        "--size", type=int, default=IMAGE_SIZE[0], help="image width and height in pixels"
+    )
     p.add_argument(
         "--stream-encoding",
         choices=["rgb8", "jpeg"],

@@ -14,9 +14,9 @@ os.environ.setdefault("MUJOCO_GL", "egl")
 import mujoco  # noqa: E402
 import numpy as np  # noqa: E402
 
-from grasp_sim.world import CAMERA, World  # noqa: E402
+from grasp_sim.world import CAMERA, IMAGE_SIZE, World  # noqa: E402
 
-DEFAULT_SIZE = 224
+DEFAULT_SIZE = IMAGE_SIZE[0]  # square frames
 
 
 class FrameRenderer:
@@ -24,7 +24,7 @@ class FrameRenderer:
 
     def __init__(self, world: World, width: int = DEFAULT_SIZE, height: int = DEFAULT_SIZE) -> None:
         self.width, self.height = width, height
-        for m in world.models.values():  # the offscreen buffer is sized for 224x224 in the MJCF
+        for m in world.models.values():  # the offscreen buffer is sized for IMAGE_SIZE in the MJCF
             m.vis.global_.offwidth = max(m.vis.global_.offwidth, width)
             m.vis.global_.offheight = max(m.vis.global_.offheight, height)
         self._rgb = {g: mujoco.Renderer(m, height, width) for g, m in world.models.items()}

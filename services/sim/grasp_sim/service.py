@@ -53,7 +53,7 @@ from grasp_runtime import publish
 from grasp_runtime.server import Handler, Service
 from grasp_sim.control import CAPTURE_S, Motions
 from grasp_sim.render import FrameRenderer
-from grasp_sim.world import ARM_JOINTS, GRIPPERS, OBJECT_CLASSES, World
+from grasp_sim.world import ARM_JOINTS, GRIPPERS, IMAGE_SIZE, OBJECT_CLASSES, World
 
 log = logging.getLogger("grasp-sim")
 
@@ -67,8 +67,8 @@ class SimService:
         world: World,
         rate: float = 15.0,
         realtime: bool = True,
-        width: int = 224,
-        height: int = 224,
+        width: int = IMAGE_SIZE[0],
+        height: int = IMAGE_SIZE[1],
         stream_encoding: str = "rgb8",
         scene_seed: int = -1,
     ) -> None:
@@ -144,18 +144,7 @@ class SimService:
             ) from None
 
     def _camera_model(self) -> CameraModel:
-        pos, rot = self.world.camera_pose()
-        fx, fy, cx, cy = self.world.camera_intrinsics(self.width, self.height)
-        return CameraModel(
-            fx=fx,
-            fy=fy,
-            cx=cx,
-            cy=cy,
-            width=self.width,
-            height=self.height,
-            position=[float(v) for v in pos],
-            rotation=[float(v) for v in np.ravel(rot)],
-        )
+        return self.world.camera_model(self.width, self.height)
 
     def _encode_image(self, rgb: np.ndarray, encoding: str, stamp: float) -> Image:
         if encoding == "jpeg":

@@ -23,10 +23,11 @@ from dataclasses import dataclass
 import mujoco
 import numpy as np
 
-from grasp_bus.messages import RobotDescription
+from grasp_bus.messages import CameraModel, RobotDescription
 from grasp_robotics.kinematics import Scara, wrap_angle
 from grasp_sim import description as _description
 from grasp_sim.apply import apply_scene
+from grasp_sim.camera import camera_model, pinhole
 from grasp_sim.catalogue import (
     ALL_OBJECTS,
     ARM_JOINTS,
@@ -323,9 +324,16 @@ class World:
         For a point (X, Y, Z) in camera coordinates (Z < 0 in front): u = cx + fx * X / -Z
         (rightwards), v = cy - fy * Y / -Z (downwards); pixel (i, j) has its centre at j + 0.5.
         """
-        fovy = math.radians(float(self.model.cam_fovy[self._ids[self.gripper].cam]))
-        fy = 0.5 * height / math.tan(0.5 * fovy)
-        return fy, fy, width / 2.0, height / 2.0
+        return pinhole(self.camera_fovy(), width, height)
+
+    def camera_fovy(self) -> float:
+        """gripper_cam's vertical field of view (degrees), from the mounted gripper's model."""
+        return float(self.model.cam_fovy[self._ids[self.gripper].cam])
+
+    def camera_model(self, width: int = IMAGE_SIZE[0], height: int = IMAGE_SIZE[1]) -> CameraModel:
+        """The contract's CameraModel of gripper_cam now (intrinsics and world pose)."""
+        pos, rot = self.camera_pose()
+        return camera_model(list(pos), list(rot.ravel()), width, height, self.camera_fovy())
 
     def warnings(self) -> dict[str, int]:
         """MuJoCo warning counters that fired since the last reset (empty = healthy)."""

@@ -38,6 +38,9 @@ MAX_DISTRACTORS = 6  # unknown objects a scene may hold (the sim's catalogue has
 
 
 MAX_IMAGE_SIDE = 4096
+# The side (px) of the sim's square camera frames, defined once: the sim renders at it by
+# default (grasp_sim.catalogue.IMAGE_SIZE) and the detector's networks are trained at it.
+FRAME_SIZE = 224
 
 
 class Message(msgspec.Struct, forbid_unknown_fields=True, kw_only=True):
