@@ -3,7 +3,8 @@
     python -m grasp_angle.bench --seconds 10 --json
 
 Starts a router and a grasp-angle process on a free loopback port unless ``-e`` names a running
-stack, sends 50x50 crops of a synthetic box one query at a time and prints one JSON object.
+stack, sends frames with a synthetic box and its detector box (the service crops) one query at
+a time and prints one JSON object.
 """
 
 from __future__ import annotations
@@ -17,9 +18,9 @@ import numpy as np
 import zenoh
 
 from grasp_bus import keys
-from grasp_bus.messages import AngleReply, AngleRequest, Image
+from grasp_bus.messages import FRAME_SIZE, AngleReply, AngleRequest, Image
 from grasp_ops.launch import Proc, start_router, start_service
-from grasp_robotics.crops import CROP_SIZE, binarize
+from grasp_robotics.crops import CROP_SIZE
 from grasp_runtime.client import call, call_retry
 from grasp_runtime.config import make_config
 from grasp_runtime.report import print_report
@@ -54,13 +55,19 @@ def _pct(ms: list[float]) -> dict:
 
 
 def bus_latency(endpoint: str, seconds: float, input_kind: str) -> dict:
-    """Sequential estimate queries for ``seconds``: round-trip latency percentiles."""
+    """Sequential estimate queries for ``seconds``: round-trip latency percentiles.
+
+    Each query is what the planner sends: a whole frame (FRAME_SIZE, rgb8) and the box of
+    the object in it; the service cuts the crop (binarized for the binary model).
+    """
     rng = np.random.default_rng(0)
     reqs = []
     for a in rng.uniform(0, 180, 32):
-        crop = synthetic_crop(float(a))
-        img = Image.from_array(binarize(crop) if input_kind == "binary" else crop)
-        reqs.append(AngleRequest(image=img, input=input_kind))
+        frame = np.full((FRAME_SIZE, FRAME_SIZE, 3), (120, 125, 118), np.uint8)
+        x, y = (int(v) for v in rng.integers(0, FRAME_SIZE - CROP_SIZE, 2))
+        frame[y : y + CROP_SIZE, x : x + CROP_SIZE] = synthetic_crop(float(a))
+        box = [x + 3.0, y + 3.0, x + CROP_SIZE - 3.0, y + CROP_SIZE - 3.0]
+        reqs.append(AngleRequest(image=Image.from_array(frame), box=box, input=input_kind))
     with zenoh.open(make_config(connect=[endpoint], connect_timeout=10)) as s:
         model = call_retry(s, keys.ANGLE_ESTIMATE, reqs[0], AngleReply, timeout=10).model
         for r in reqs[:5]:  # warm-up, discarded

@@ -9,6 +9,7 @@ sees a jump at the wrap.
 from __future__ import annotations
 
 import hashlib
+import io
 import math
 import os
 import time
@@ -171,17 +172,24 @@ def save_checkpoint(
     os.replace(tmp, path)
 
 
-def load_checkpoint(path: str | os.PathLike, expect_input: str | None = None) -> LoadedModel:
+def load_checkpoint(
+    source: str | os.PathLike | bytes, expect_input: str | None = None
+) -> LoadedModel:
     """Load and check a checkpoint; raise CheckpointError saying why it must not be served.
 
-    Loads with ``weights_only=True`` (no code runs from the file), rebuilds the network
-    strictly, and runs one forward pass that must give finite numbers.
+    ``source``: a file, or a checkpoint file's bytes (ReloadRequest.checkpoint: the caller
+    and the service share no disk). Loads with ``weights_only=True`` (no code runs from it),
+    rebuilds the network strictly, and runs one forward pass that must give finite numbers.
     """
-    path = str(path)
-    if not os.path.isfile(path):
-        raise CheckpointError(f"{path}: no such file")
+    if isinstance(source, bytes):
+        path = f"checkpoint of {len(source)} bytes"
+        data: Any = io.BytesIO(source)
+    else:
+        path = data = str(source)
+        if not os.path.isfile(path):
+            raise CheckpointError(f"{path}: no such file")
     try:
-        ckpt = torch.load(path, map_location="cpu", weights_only=True)
+        ckpt = torch.load(data, map_location="cpu", weights_only=True)
     except Exception as err:  # torch raises many types for corrupt files
         raise CheckpointError(f"{path}: not a readable checkpoint ({type(err).__name__})") from None
     if not isinstance(ckpt, dict) or ckpt.get("format") != FORMAT:

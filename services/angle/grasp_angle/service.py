@@ -1,12 +1,18 @@
-"""grasp-angle on the bus: ``estimate`` (a crop in, an angle out) and ``reload`` (new weights).
+"""grasp-angle on the bus: estimate (frame and box in, angle out), reload, weights (as bytes).
+
+The service cuts its own crop: the paper's square-padded crop around the detector's box
+(grasp_robotics.crops.square_crop, binarized for the binary model), resized to the network's
+50x50 input, so no caller crops and every caller feeds the network the same way.
 
 The estimator holds one model per input kind and swaps one atomically on reload, only after
-the new checkpoint has loaded and passed its checks: a broken file is refused and the old
-model keeps serving, so the acquisition loop can push checkpoints without a restart.
+the new checkpoint has loaded and passed its checks: broken bytes are refused and the old
+model keeps serving, so the acquisition loop can push checkpoints without a restart, from
+any machine (the bytes travel in the request; no disk is shared).
 """
 
 from __future__ import annotations
 
+import hashlib
 import logging
 import threading
 
@@ -21,63 +27,79 @@ from grasp_angle.model import (
     load_checkpoint,
 )
 from grasp_angle.presets import DEFAULT_TTA, TTA_MODES, predict, resize_crop
+from grasp_bus import limits
 from grasp_bus.errors import BusError, ErrorCode
 from grasp_bus.messages import (
     AngleReply,
     AngleRequest,
+    Image,
     ReloadReply,
     ReloadRequest,
     WeightsReply,
     WeightsRequest,
 )
+from grasp_robotics.crops import MARGIN, binarize, square_crop
 from grasp_robotics.images import image_to_array
 from grasp_runtime.server import Handler, Service
 
 log = logging.getLogger("grasp-angle")
 
-MIN_SIDE = 16  # smaller crops carry no usable angle
-MAX_SIDE = 512  # a crop, not a frame: grasp_robotics.crops makes 50x50
-MAX_ESTIMATE_PAYLOAD = 1024 * 1024  # a 512x512 rgb8 crop plus framing
-ENCODINGS = {"rgb": ("rgb8", "jpeg"), "binary": ("mono8",)}
+MIN_BOX = 8.0  # px: a box whose longer side is shorter shows no usable angle
+ENCODINGS = {"rgb": ("rgb8", "jpeg"), "binary": ("rgb8", "jpeg", "mono8")}
 
 
 def _bad(msg: str) -> BusError:
     return BusError(ErrorCode.BAD_REQUEST, msg)
 
 
-def crop_array(req: AngleRequest) -> np.ndarray:
-    """The request's crop as the 50x50 network input, or BusError(BAD_REQUEST) saying why not."""
+def whole_image_box(width: int, height: int) -> list[float]:
+    """The box whose square crop is the whole (square) image, for data that are crops already.
+
+    square_crop pads a box by MARGIN; this box is that much smaller (and a hair less, so
+    rounding never adds a pixel), centred.
+    """
+    half = min(width, height) / 2 / (1 + MARGIN) * (1 - 1e-6)
+    cx, cy = width / 2, height / 2
+    return [cx - half, cy - half, cx + half, cy + half]
+
+
+def frame_array(req: AngleRequest) -> np.ndarray:
+    """The request's image decoded (RGB, or a mono8 mask for binary), or BAD_REQUEST why not."""
     img = req.image
     allowed = ENCODINGS[req.input]
     if img.encoding not in allowed:
-        hint = (
-            " (send input='binary' for a mask)"
-            if req.input == "rgb"
-            else " (a mask from grasp_robotics.crops.binarize; send input='rgb' for a colour crop)"
-        )
         raise _bad(
-            f"the {req.input} model takes {' or '.join(allowed)} crops, got {img.encoding}{hint}"
+            f"the {req.input} model takes {' or '.join(allowed)} images, got {img.encoding}"
+            + (" (send input='binary' for a mask)" if img.encoding == "mono8" else "")
         )
-    w, h = img.width, img.height
-    if not (min(w, h) >= MIN_SIDE and max(w, h) <= MAX_SIDE):
-        raise _bad(f"crop {w}x{h} outside {MIN_SIDE}..{MAX_SIDE} pixels a side (50x50 expected)")
-    if abs(w - h) > max(1, 0.05 * max(w, h)):
+    arr = image_to_array(img)  # checks the byte count; decodes JPEG (BAD_REQUEST if it can't)
+    if arr.shape[:2] != (img.height, img.width):
         raise _bad(
-            f"crop {w}x{h} is not square: resizing it would change the angle "
-            "(make it with grasp_robotics.crops.square_crop)"
-        )
-    arr = image_to_array(img)
-    if arr.shape[:2] != (h, w):
-        raise _bad(
-            f"image says {w}x{h} but its {img.encoding} data decodes to "
+            f"image says {img.width}x{img.height} but its {img.encoding} data decodes to "
             f"{arr.shape[1]}x{arr.shape[0]}"
         )
-    if req.input == "rgb" and arr.ndim != 3:
-        raise _bad(f"the rgb model takes colour crops, this {img.encoding} decodes to grey")
-    arr = resize_crop(arr, req.input)
-    if req.input == "binary" and not arr.any():
-        raise _bad("binary crop has no object pixels (all zero)")
+    if img.encoding != "mono8" and arr.ndim != 3:
+        raise _bad(f"the {req.input} model takes colour frames, this {img.encoding} is grey")
     return arr
+
+
+def crop_for(req: AngleRequest) -> np.ndarray:
+    """The network's 50x50 input for the request's box: the paper's square-padded crop.
+
+    rgb: the colour crop; binary: that crop binarized (grasp_robotics.crops.binarize), or a
+    mask's crop where the image is one already (mono8). BAD_REQUEST says what is wrong.
+    """
+    x1, y1, x2, y2 = req.box
+    if max(x2 - x1, y2 - y1) < MIN_BOX:
+        raise _bad(f"box {req.box} is under {MIN_BOX:g} px a side: too small to show an angle")
+    arr = frame_array(req)
+    crop = square_crop(arr, req.box)
+    if req.input == "binary" and crop.ndim == 3:
+        crop = binarize(crop)
+    crop = resize_crop(crop, req.input)  # a no-op for 50x50; keeps a mask's crop binary
+    if req.input == "binary" and not crop.any():
+        raise _bad("binary crop has no object pixels (all zero)")
+    return crop
 
 
 class AngleEstimator:
@@ -102,11 +124,15 @@ class AngleEstimator:
         return m
 
     def estimate(self, req: AngleRequest) -> AngleReply:
-        """Angle of one crop in [0, 180) degrees and the id of the model that gave it."""
+        """Angle in [0, 180) degrees of the object in the box, and the model that gave it.
+
+        With ``want_crop`` the reply carries the crop the network read (rgb8 or mono8).
+        """
         m = self.model(req.input)  # read once: a concurrent reload never mixes two models
-        x = crop_array(req)
+        x = crop_for(req)
         angle = float(predict(m.net, x[None], tta=self.tta)[0])
-        return AngleReply(angle_deg=round(angle, 4), model=m.model_id)
+        crop = Image.from_array(x) if req.want_crop else None
+        return AngleReply(angle_deg=round(angle, 4), model=m.model_id, crop=crop)
 
     def weights(self, req: WeightsRequest) -> WeightsReply:
         """The checkpoint served for ``req.input``, as bytes (fine-tuning starts from it)."""
@@ -114,24 +140,26 @@ class AngleEstimator:
         return WeightsReply(model=m.model_id, input=m.input, checkpoint=checkpoint_bytes(m))
 
     def reload(self, req: ReloadRequest) -> ReloadReply:
-        """Load, check and swap in a checkpoint; refuse (and keep the old one) if it fails."""
+        """Load, check and swap in the checkpoint bytes; refuse (keeping the old) if they fail."""
+        sha = hashlib.sha256(req.checkpoint).hexdigest()
         with self._reload_lock:
             old = self._models.get(req.input)
             old_id = old.model_id if old else ""
             try:
-                new = load_checkpoint(req.path, expect_input=req.input)
+                new = load_checkpoint(req.checkpoint, expect_input=req.input)
             except CheckpointError as err:
                 keep = f"still serving {old_id}" if old else "no model loaded"
                 raise _bad(f"refused checkpoint: {err}; {keep}") from None
             self._models[req.input] = new
         log.info(
-            "reloaded %s model: %s -> %s (%s)", req.input, old_id or "none", new.model_id, req.path
-        )
-        return ReloadReply(model=new.model_id, input=req.input, previous=old_id)
+            "reloaded %s model: %s -> %s (sha256 %s)",
+            req.input, old_id or "none", new.model_id, sha[:12],
+        )  # fmt: skip
+        return ReloadReply(model=new.model_id, input=req.input, previous=old_id, sha256=sha)
 
 
 class AngleService:
-    """Serve an AngleEstimator under grasp/angle/v3/ (estimate, reload)."""
+    """Serve an AngleEstimator under grasp/angle/v3/ (estimate, reload, weights)."""
 
     def __init__(
         self,
@@ -146,9 +174,15 @@ class AngleService:
             "angle",
             {
                 "estimate": Handler(
-                    AngleRequest, estimator.estimate, max_payload=MAX_ESTIMATE_PAYLOAD
+                    AngleRequest,
+                    estimator.estimate,
+                    max_payload=limits.request_limit("angle", "estimate"),
                 ),
-                "reload": Handler(ReloadRequest, estimator.reload, max_payload=16 * 1024),
+                "reload": Handler(
+                    ReloadRequest,
+                    estimator.reload,
+                    max_payload=limits.request_limit("angle", "reload"),
+                ),
                 "weights": Handler(WeightsRequest, estimator.weights, max_payload=1024),
             },
             workers=workers,

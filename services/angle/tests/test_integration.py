@@ -1,12 +1,16 @@
 """grasp-angle as a process on a real router: estimate, bad inputs, reload."""
 
+import hashlib
+
 import numpy as np
 import pytest
 
 from grasp_angle.bench import synthetic_crop
+from grasp_angle.service import whole_image_box
 from grasp_bus import keys
 from grasp_bus.errors import BusError, ErrorCode
 from grasp_bus.messages import (
+    MAX_CHECKPOINT,
     AngleReply,
     AngleRequest,
     Image,
@@ -29,10 +33,12 @@ def angle_service(router, tmp_path_factory):
 
 
 def _estimate(session, img, kind="rgb"):
+    """The angle of a crop sent whole (the box whose square crop is the whole image)."""
+    box = whole_image_box(img.shape[1], img.shape[0])
     return call(
         session,
         keys.ANGLE_ESTIMATE,
-        AngleRequest(image=Image.from_array(img), input=kind),
+        AngleRequest(image=Image.from_array(img), box=box, input=kind),
         AngleReply,
         timeout=10,
     )
@@ -40,20 +46,23 @@ def _estimate(session, img, kind="rgb"):
 
 def test_estimate(angle_service, session):
     crop = synthetic_crop(62.0)
+    frame = np.full((224, 224, 3), (120, 125, 118), np.uint8)
+    frame[80:130, 100:150] = crop  # the object in a frame; the detector's box around it
     rep = call_retry(
         session,
         keys.ANGLE_ESTIMATE,
-        AngleRequest(image=Image.from_array(crop)),
+        AngleRequest(image=Image.from_array(frame), box=[103.0, 92, 147, 118], want_crop=True),
         AngleReply,
         timeout=10,
     )
+    assert rep.crop is not None and (rep.crop.width, rep.crop.height) == (50, 50)
     assert abs((rep.angle_deg - 62.0 + 90) % 180 - 90) < 5 and rep.model.startswith("angle-rgb-")
     rep = _estimate(session, binarize(crop), "binary")
     assert abs((rep.angle_deg - 62.0 + 90) % 180 - 90) < 5 and rep.model.startswith("angle-binary-")
 
 
-def _raw_request(image_fields, input_kind="rgb"):
-    return encode(AngleRequest(image=Image(**image_fields), input=input_kind))
+def _raw_request(image_fields, input_kind="rgb", box=(10.0, 10.0, 40.0, 40.0)):
+    return encode(AngleRequest(image=Image(**image_fields), box=list(box), input=input_kind))
 
 
 CROP = synthetic_crop(30.0)
@@ -70,12 +79,17 @@ CROP = synthetic_crop(30.0)
         (
             _raw_request({"width": 50, "height": 50, "encoding": "mono8", "data": bytes(2500)}),
             ErrorCode.BAD_REQUEST,
-            "takes rgb8 or jpeg crops, got mono8",
+            "takes rgb8 or jpeg images, got mono8",
         ),
         (
-            _raw_request({"width": 50, "height": 50, "data": CROP.tobytes()}, "binary"),
+            _raw_request({"width": 50, "height": 50, "data": CROP.tobytes()}, box=(60, 5, 70, 9)),
             ErrorCode.BAD_REQUEST,
-            "takes mono8 crops, got rgb8",
+            "lies outside the 50x50 image",
+        ),
+        (
+            _raw_request({"width": 50, "height": 50, "data": CROP.tobytes()}, box=(9, 9, 12, 12)),
+            ErrorCode.BAD_REQUEST,
+            "under 8 px a side",
         ),
         (
             _raw_request({"width": 50, "height": 50, "data": CROP.tobytes()}, "depth"),
@@ -109,33 +123,43 @@ def test_bad_inputs_get_clear_errors_and_service_keeps_serving(
     assert 0 <= _estimate(session, CROP).angle_deg < 180
 
 
-def test_reload(angle_service, session, make_ckpt, tmp_path):
+def _reload(session, data: bytes, kind="rgb"):
+    req = ReloadRequest(checkpoint=data, input=kind)
+    return call(session, keys.ANGLE_RELOAD, req, ReloadReply, timeout=10)
+
+
+def test_reload(angle_service, session, make_ckpt):
+    """Checkpoint bytes travel in the request (no shared disk): garbage is refused and the
+    old model keeps serving; good bytes swap in, the reply names both models and the bytes'
+    SHA-256; too many bytes are refused by the caller before anything is sent."""
     before = _estimate(session, CROP).model
-    broken = tmp_path / "broken.pt"
-    broken.write_bytes(b"PK\x03\x04 half a zip")
-    with pytest.raises(BusError) as err:
-        call(session, keys.ANGLE_RELOAD, ReloadRequest(path=str(broken)), ReloadReply, timeout=10)
+    for garbage in (b"PK\x03\x04 half a zip", b"\x80\x02not a checkpoint"):
+        with pytest.raises(BusError) as err:
+            _reload(session, garbage)
+        assert err.value.code == ErrorCode.BAD_REQUEST
+        assert "refused checkpoint" in err.value.message
+        assert f"still serving {before}" in err.value.message
+        assert _estimate(session, CROP).model == before
+    with pytest.raises(BusError) as err:  # within the payload limit: the service refuses it
+        _reload(session, bytes(MAX_CHECKPOINT + 1))
     assert err.value.code == ErrorCode.BAD_REQUEST
-    assert (
-        "refused checkpoint" in err.value.message and f"still serving {before}" in err.value.message
-    )
+    assert f"over the {MAX_CHECKPOINT}-byte limit" in err.value.message
+    with pytest.raises(BusError) as err:  # over it: the caller refuses to send it
+        _reload(session, bytes(MAX_CHECKPOINT + 64 * 1024))
+    assert err.value.code == ErrorCode.PAYLOAD_TOO_LARGE
+    assert "(refused before sending)" in err.value.message
     assert _estimate(session, CROP).model == before
 
-    good = make_ckpt("rgb", name="fresh.pt", seed=7)
-    rep = call(session, keys.ANGLE_RELOAD, ReloadRequest(path=str(good)), ReloadReply, timeout=10)
+    good = make_ckpt("rgb", name="fresh.pt", seed=7).read_bytes()
+    rep = _reload(session, good)
     assert rep.previous == before and rep.model != before and rep.input == "rgb"
+    assert rep.sha256 == hashlib.sha256(good).hexdigest()
     assert _estimate(session, CROP).model == rep.model
     # the binary model was not touched
     assert _estimate(session, binarize(CROP), "binary").model.startswith("angle-binary-")
     # put the shipped one back for other tests in this session
     from grasp_angle.model import DEFAULT_WEIGHTS
 
-    back = call(
-        session,
-        keys.ANGLE_RELOAD,
-        ReloadRequest(path=str(DEFAULT_WEIGHTS["rgb"])),
-        ReloadReply,
-        timeout=10,
-    )
+    back = _reload(session, DEFAULT_WEIGHTS["rgb"].read_bytes())
     assert back.model == before
     assert np.isfinite(_estimate(session, CROP).angle_deg)

@@ -11,13 +11,13 @@ import math
 import numpy as np
 
 from grasp_bus.errors import BusError, ErrorCode
-from grasp_bus.messages import CameraModel, Detection, RobotDescription
+from grasp_bus.messages import SCORE_THRESHOLD, CameraModel, Detection, RobotDescription
 from grasp_planner.camera import image_angle_to_yaw, pixel_to_plane
 from grasp_robotics.grasping import APPROACH_Z, LIFT, grasp_height, grasp_yaw, lift_for_height
 from grasp_robotics.kinematics import Scara
 
 REFINE_Z = 0.26  # TCP height of the second look, camera straight above the object
-MIN_SCORE = 0.5
+MIN_SCORE = SCORE_THRESHOLD  # a detection counts from the contract's score threshold
 
 
 def choose(

@@ -36,7 +36,6 @@ from grasp_bus.messages import (
     GripperEvent,
     GripperReply,
     GripperRequest,
-    Image,
     PickProgress,
     ResetRequest,
     RobotDescription,
@@ -59,8 +58,6 @@ from grasp_planner.decisions import (
 )
 from grasp_planner.search import CANDIDATE_SCORE, MAX_LOOKS, candidate_looks, quarter_looks
 from grasp_planner.trajectory import Limits, Plan, chain, hold, plan
-from grasp_robotics.crops import square_crop
-from grasp_robotics.images import image_to_array
 from grasp_robotics.kinematics import Scara
 from grasp_runtime import publish
 from grasp_runtime.client import STATS as client_stats
@@ -145,11 +142,11 @@ class Picker:
         )
 
     def _angle(self, frame: Frame, box: list[float]) -> AngleReply:
-        crop = square_crop(image_to_array(frame.image), box)
+        """The angle service cuts its own crop from the frame at the detector's box."""
         return call_retry(
             self.session,
             keys.ANGLE_ESTIMATE,
-            AngleRequest(image=Image.from_array(crop), input="rgb"),
+            AngleRequest(image=frame.image, box=list(box), input="rgb"),
             AngleReply,
             timeout=self.t.angle,
             startup=1.0,
