@@ -71,6 +71,31 @@ def test_detection_records_the_camera_height_of_each_view(tmp_path):
         assert r["camera_height"] == pytest.approx(z, abs=1e-4)
 
 
+def test_detection_records_the_camera_and_older_records_get_the_same_intrinsics(tmp_path):
+    """Each image records its whole camera (as a Frame carries it); a record made before
+    (camera_height only) gets the same focal length from the one pinhole function, which
+    agrees with the MJCF's field of view: half the frame spans tan(fovy / 2) at unit depth."""
+    import math
+
+    from grasp_bus.messages import Image as BusImage
+    from grasp_bus.messages import camera_height, check_camera_for
+    from grasp_sim.camera import gripper_fovy_deg, record_camera
+
+    make_detection(3, 0, seed=13, out=tmp_path, progress=False)
+    records = json.loads((tmp_path / "train.json").read_text())["images"]
+    for r in records:
+        cam = record_camera(r)
+        assert (cam.width, cam.height) == (r["width"], r["height"]) == (224, 224)
+        assert camera_height(cam) == pytest.approx(r["camera_height"], abs=1e-4)
+        check_camera_for(cam, BusImage(width=224, height=224, encoding="rgb8", data=b""))
+        old = record_camera({k: v for k, v in r.items() if k != "camera"})
+        assert old.fx == pytest.approx(cam.fx) and old.fy == pytest.approx(cam.fy)
+        assert camera_height(old) == pytest.approx(r["camera_height"])
+        assert 112 / cam.fy == pytest.approx(math.tan(math.radians(gripper_fovy_deg()) / 2))
+    assert gripper_fovy_deg() == 58.0  # the MJCF's (assets/gripper_*.xml)
+    assert record_camera({"width": 224, "height": 224}) is None
+
+
 def test_detection_dataset_is_reproducible(tmp_path):
     a, b = tmp_path / "a", tmp_path / "b"
     make_detection(3, 1, seed=9, out=a, progress=False)
