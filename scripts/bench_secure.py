@@ -54,7 +54,7 @@ def interleaved_detect(certs: Path, n: int) -> dict:
             if mode == "open":
                 frame = call_retry(sessions[mode], keys.SIM_CAPTURE, CaptureRequest(), Frame)
                 sim.stop()
-        req = DetectRequest(image=frame.image, seq=1)
+        req = DetectRequest.for_frame(frame)  # with its camera: the served, metric pipeline
         rtt: dict[str, list[float]] = {"open": [], "secure": []}
         bus: dict[str, list[float]] = {"open": [], "secure": []}
         for i in range(n + 20):

@@ -142,7 +142,8 @@ class FasterRCNNDetector:
         """How raw() checks the boxes of an image with this camera (DetectReply.verification).
 
         "metric" where the verifier rescores, "no_camera" where it needs a camera and has none
-        (the Faster R-CNN answers alone), "none" without a verifier.
+        (the Faster R-CNN answers alone), "none" without a verifier. (A plain, non-metric
+        verifier, served by nothing shipped, rescores without a camera and says "metric".)
         """
         if self.verifier is None:
             return VERIFIED_NONE
