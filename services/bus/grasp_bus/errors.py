@@ -1,4 +1,9 @@
-"""Errors that cross the bus: a code a program can branch on and a message a person can read."""
+"""Errors that cross the bus: a code a program can branch on and a message a person can read.
+
+``ErrorCode`` says what failed (it travels in error replies); ``Reason`` says, on the caller's
+side, why a call got no good reply (timeout, zero replies, the instance went away, ...), so
+retry logic branches on it and never on the message text.
+"""
 
 from __future__ import annotations
 
@@ -21,11 +26,38 @@ class ErrorCode(StrEnum):
     FAILED = "failed"  # the action ran but did not achieve its goal
 
 
-class BusError(Exception):
-    """A failure of a bus call or of a request, with a machine-readable code."""
+class Reason(StrEnum):
+    """Why a bus call ended without a good reply (set by grasp_runtime.client.call).
 
-    def __init__(self, code: ErrorCode | str, message: str, service: str = "") -> None:
+    There is no "denied": Zenoh's access control answers a denied query with silence, which
+    a caller cannot tell from ZERO_REPLIES or NOBODY; on a secure bus their messages say so.
+    """
+
+    TIMEOUT = "timeout"  # the instance holds its token but did not answer in time
+    ZERO_REPLIES = "zero_replies"  # the query ended with no reply (stopped serving, settling)
+    NOBODY = "nobody"  # no instance of the service is on the bus (no liveliness token)
+    GONE = "gone"  # the instance's liveliness token vanished during the call
+    NO_ROUTER = "no_router"  # this session lost its router
+    ERROR_REPLY = "error_reply"  # the service answered with an error reply (see the code)
+    NOT_SENT = "not_sent"  # refused on the caller's side before sending (e.g. too large)
+
+
+class BusError(Exception):
+    """A failure of a bus call or of a request, with a machine-readable code.
+
+    ``reason`` is set when the error comes from a call (None for errors a handler raises).
+    """
+
+    def __init__(
+        self,
+        code: ErrorCode,
+        message: str,
+        service: str = "",
+        reason: Reason | None = None,
+    ) -> None:
+        code = ErrorCode(code)  # a ValueError names an unknown code at once
         super().__init__(f"[{code}] {message}")
-        self.code = ErrorCode(code) if code in ErrorCode._value2member_map_ else code
+        self.code = code
         self.message = message
         self.service = service  # the service at fault, when the caller knows it
+        self.reason = reason

@@ -31,11 +31,10 @@ import numpy as np
 import zenoh
 
 from grasp_bus import keys
-from grasp_bus.errors import BusError
+from grasp_bus.errors import BusError, ErrorCode
 from grasp_bus.messages import (
     CaptureRequest,
     Frame,
-    HealthReply,
     PickProgress,
     ResetRequest,
     RobotState,
@@ -44,9 +43,10 @@ from grasp_bus.messages import (
     TraceRequest,
     decode,
 )
+from grasp_ops.health import State, probe_service
 from grasp_ops.launch import free_port
 from grasp_ops.stack import Policy, Stack
-from grasp_runtime.client import alive_instances, call
+from grasp_runtime.client import call
 from grasp_runtime.config import make_config
 
 TARGETS = ("sim", "detector", "angle", "planner", "router")
@@ -119,13 +119,8 @@ def _healthy(session: zenoh.Session, want: dict[str, int], timeout: float) -> fl
     while time.monotonic() - t0 < timeout:
         ok = True
         for name, n in want.items():
-            answered = 0
-            for k in alive_instances(session, name, timeout=1.0):
-                key = keys.instance_key(name, keys.instance_of(k), keys.HEALTH)
-                with suppress(BusError):
-                    call(session, key, None, HealthReply, timeout=1.5)
-                    answered += 1
-            ok = ok and answered >= n
+            rows = probe_service(session, name, timeout=1.5)
+            ok = ok and sum(r.state == State.ALIVE for r in rows) >= n
         if ok:
             return time.monotonic() - t0
         time.sleep(0.5)
@@ -191,7 +186,7 @@ class Bench:
         self._sup.start()
         self.watch = Watch(self.endpoint)
         if _healthy(self.watch.session, self.want, 120) is None:
-            raise BusError("timeout", "the fault bench's stack did not become healthy")
+            raise BusError(ErrorCode.TIMEOUT, "the fault bench's stack did not become healthy")
 
     def _supervise(self) -> None:
         while not self._stop.wait(0.2):

@@ -7,19 +7,7 @@ import argparse
 import zenoh
 
 from grasp_bus import keys
-from grasp_bus.errors import BusError
-from grasp_bus.messages import HealthReply
-from grasp_runtime.client import alive_instances, call
-
-
-def _instance_health(session: zenoh.Session, svc: str, inst: str, timeout: float) -> dict:
-    try:
-        h = call(
-            session, keys.instance_key(svc, inst, keys.HEALTH), None, HealthReply, timeout=timeout
-        )
-    except BusError as err:
-        return {"id": inst, "state": "hung", "error": err.message}
-    return {"id": inst, "state": "alive", "pid": h.pid, "uptime_s": h.uptime_s}
+from grasp_ops.health import State, overall, probe_service
 
 
 def cmd_status(session: zenoh.Session, args: argparse.Namespace) -> dict:
@@ -43,15 +31,13 @@ def service_states(session: zenoh.Session, wait: float = 1.0) -> dict:
     """
     out: dict = {}
     for svc in ("router", *[s for s in keys.SERVICES if s != "operator"]):
-        insts = [keys.instance_of(k) for k in alive_instances(session, svc, timeout=wait)]
-        rows = [_instance_health(session, svc, i, wait) for i in insts]
-        if not rows:
-            state = "absent"
-        elif all(r["state"] == "alive" for r in rows):
-            state = "alive"
-        else:
-            state = "hung"
-        out[svc] = {"state": state, "alive": state == "alive", "instances": rows}
+        rows = probe_service(session, svc, wait)
+        state = overall(rows)
+        out[svc] = {
+            "state": str(state),
+            "alive": state == State.ALIVE,
+            "instances": [r.as_dict() for r in rows],
+        }
     if out["router"]["state"] == "absent":  # zenohd answers no health: reachable is all we know
         out["router"]["state"] = "reachable"
     return out

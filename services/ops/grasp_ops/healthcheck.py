@@ -13,10 +13,8 @@ from pathlib import Path
 
 import zenoh
 
-from grasp_bus import keys
 from grasp_bus.errors import BusError
-from grasp_bus.messages import HealthReply
-from grasp_runtime.client import call
+from grasp_ops.health import State, probe
 from grasp_runtime.config import make_config
 from grasp_runtime.server import INSTANCE_FILE_ENV
 
@@ -35,9 +33,12 @@ def main(argv: list[str] | None = None) -> int:
         return 1
     try:
         with zenoh.open(make_config(connect_timeout=3, process=name)) as s:
-            h = call(s, keys.instance_key(name, instance, keys.HEALTH), None, HealthReply, 5.0)
+            h = probe(s, name, instance, 5.0)
     except (BusError, zenoh.ZError, ValueError, OSError) as err:
         print(f"unhealthy: grasp-{name} {instance}: {err}", file=sys.stderr)
+        return 1
+    if h.state != State.ALIVE:
+        print(f"unhealthy: grasp-{name} {instance} is {h.state}: {h.error}", file=sys.stderr)
         return 1
     print(f"healthy: grasp-{name} {instance} ({h.uptime_s:.0f} s up)")
     return 0

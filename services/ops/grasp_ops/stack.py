@@ -26,12 +26,12 @@ from concurrent.futures import ThreadPoolExecutor
 import zenoh
 
 from grasp_bus import keys
-from grasp_bus.errors import BusError
-from grasp_bus.messages import HealthReply
+from grasp_bus.errors import BusError, ErrorCode
+from grasp_ops.health import State, probe
 from grasp_ops.launch import spawn, wait_endpoint
 from grasp_ops.supervise import Child, Policy
 from grasp_runtime import security
-from grasp_runtime.client import call, wait_alive
+from grasp_runtime.client import wait_alive
 from grasp_runtime.config import make_config
 from grasp_runtime.logs import setup_logging
 from grasp_runtime.presence import presence_of
@@ -51,7 +51,7 @@ def _wait_port(endpoint: str, timeout: float) -> None:
         wait_endpoint(endpoint, timeout)
     except TimeoutError:
         raise BusError(
-            "timeout", f"router did not open {endpoint} within {timeout:.0f} s"
+            ErrorCode.TIMEOUT, f"router did not open {endpoint} within {timeout:.0f} s"
         ) from None
 
 
@@ -158,7 +158,7 @@ class Stack:
                 except BusError:
                     if time.monotonic() > deadline:
                         raise BusError(
-                            "timeout", f"grasp-{name} not alive after {timeout:.0f} s"
+                            ErrorCode.TIMEOUT, f"grasp-{name} not alive after {timeout:.0f} s"
                         ) from None
             log.info("grasp-%s is alive", name)
 
@@ -167,7 +167,8 @@ class Stack:
         for c in self.children:
             if c.proc is not None and c.proc.poll() is not None:
                 raise BusError(
-                    "failed", f"{c.name} (pid {c.proc.pid}) exited with code {c.proc.returncode}"
+                    ErrorCode.FAILED,
+                    f"{c.name} (pid {c.proc.pid}) exited with code {c.proc.returncode}",
                 )
 
     # --- healing -------------------------------------------------------------------------
@@ -184,23 +185,15 @@ class Stack:
         jobs = []
         for name in names:
             for inst in presence.refresh(name, timeout=0.5):  # asked of the router each round
-                key = keys.instance_key(name, inst, keys.HEALTH)
-                jobs.append(
-                    self._pool.submit(
-                        call,
-                        self._session,
-                        key,
-                        None,
-                        HealthReply,
-                        timeout=self.policy.health_timeout,
-                    )
-                )
+                timeout = self.policy.health_timeout
+                jobs.append(self._pool.submit(probe, self._session, name, inst, timeout))
         answered: dict[int, float] = {}
         for j in jobs:
-            try:
-                answered[j.result().pid] = time.monotonic()
-            except BusError as err:
-                log.debug("health: %s", err.message)
+            h = j.result()
+            if h.state == State.ALIVE and h.pid is not None:
+                answered[h.pid] = time.monotonic()
+            else:
+                log.debug("health: grasp-%s %s %s: %s", h.service, h.instance, h.state, h.error)
         return answered
 
     def supervise(self) -> None:

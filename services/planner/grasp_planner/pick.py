@@ -63,8 +63,7 @@ from grasp_robotics.crops import square_crop
 from grasp_robotics.images import image_to_array
 from grasp_robotics.kinematics import Scara
 from grasp_runtime import publish
-from grasp_runtime.client import STATS as client_stats
-from grasp_runtime.client import call, call_retry
+from grasp_runtime.client import CallCounter, call, call_retry, count_calls
 from grasp_runtime.motion import MotionCaller
 from grasp_runtime.presence import presence_of
 
@@ -174,16 +173,17 @@ class Picker:
                     ErrorCode.BAD_REQUEST,
                     f"the requester's liveliness token {req.owner} is not on the bus",
                 )
-            return self._run(PickRun(req))
+            with count_calls() as bus:  # this pick's round trips, not the process's
+                return self._run(PickRun(req), bus)
         finally:
             self._current = None
             self._requester = ""
             self._busy.release()
 
-    def _run(self, run: PickRun) -> GraspResult:
+    def _run(self, run: PickRun, bus: CallCounter) -> GraspResult:
         """The stages in order; the first failure ends the pick (the arm told to stop first)."""
         req, res = run.req, run.res
-        t0, bus0 = time.monotonic(), dict(client_stats)
+        t0 = time.monotonic()
         stages = [
             ("describe", self._describe),
             ("observe", self._observe),
@@ -208,7 +208,7 @@ class Picker:
         res.cycle_s = time.monotonic() - t0
         res.plan_ms = run.plan_s * 1000
         res.compute_ms = (run.plan_s + run.perception_s) * 1000
-        res.bus = {k: client_stats[k] - bus0[k] for k in client_stats}
+        res.bus = bus.totals()
         log.info(
             "pick %s with %s: %s in %.2f s%s",
             req.object,

@@ -99,18 +99,6 @@ class Scara:
         )
 
     # ------------------------------------------------------------------ geometry
-    @property
-    def reach(self) -> tuple[float, float]:
-        """Inner and outer radius of the TCP annulus allowed by link lengths and elbow limits."""
-        lo, hi = self.lower[1], self.upper[1]
-        # |q2| closest to 0 gives max reach, largest |q2| gives min reach.
-        q2_small = 0.0 if lo <= 0.0 <= hi else min(abs(lo), abs(hi))
-        q2_big = max(abs(lo), abs(hi))
-        return self._radius(min(q2_big, math.pi)), self._radius(q2_small)
-
-    def _radius(self, q2: float) -> float:
-        return math.sqrt(max(self.l1**2 + self.l2**2 + 2 * self.l1 * self.l2 * math.cos(q2), 0.0))
-
     def z_range(self) -> tuple[float, float]:
         """TCP height range given the lift limits."""
         a = self.tcp_z0 + self.lift_sign * self.lower[2]

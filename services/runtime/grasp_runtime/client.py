@@ -13,17 +13,20 @@ capture, ...) then retry once on another instance; motions and picks never retry
 
 from __future__ import annotations
 
+import contextlib
+import contextvars
 import itertools
 import threading
 import time
-from dataclasses import dataclass
+from collections.abc import Iterator
+from dataclasses import dataclass, field
 from typing import TypeVar
 
 import msgspec
 import zenoh
 
 from grasp_bus import keys, limits
-from grasp_bus.errors import BusError, ErrorCode
+from grasp_bus.errors import BusError, ErrorCode, Reason
 from grasp_bus.messages import ErrorReply, decode, encode
 from grasp_runtime import security
 from grasp_runtime.presence import presence_of
@@ -37,33 +40,79 @@ IDEMPOTENT = {"detect", "estimate", "capture", "state", "robot", "truth", "trace
 _WATCH_PERIOD = 0.05
 
 _suspects: dict[str, float] = {}  # instance id -> monotonic time it last failed
-# Bus traffic of this process's calls (round trips, payload bytes each way): a pick reports
-# its share, so its cost on the bus is a number, not a guess.
-STATS = {"calls": 0, "bytes_out": 0, "bytes_in": 0}
+# Zenoh's own error reply when a get() runs out of time; recognised here and nowhere else.
+ZENOH_TIMEOUT = b"Timeout"
 _rr = itertools.count()
 _lock = threading.Lock()
+
+
+@dataclass
+class CallCounter:
+    """Bus traffic of the calls made inside one ``count_calls()`` block (round trips, bytes).
+
+    A pick reports its own share this way, so its cost on the bus is a number, not a guess,
+    and no other call of the process (a health probe, another request) leaks into it.
+    """
+
+    calls: int = 0
+    bytes_out: int = 0
+    bytes_in: int = 0
+    by_resource: dict[str, int] = field(default_factory=dict)
+
+    def add(self, resource: str, sent: int, received: int) -> None:
+        """Count one round trip."""
+        self.calls += 1
+        self.bytes_out += sent
+        self.bytes_in += received
+        self.by_resource[resource] = self.by_resource.get(resource, 0) + 1
+
+    def totals(self) -> dict[str, int]:
+        """calls, bytes_out and bytes_in (what PickResult.bus reports)."""
+        return {"calls": self.calls, "bytes_out": self.bytes_out, "bytes_in": self.bytes_in}
+
+
+_counters: contextvars.ContextVar[tuple[CallCounter, ...]] = contextvars.ContextVar(
+    "grasp_call_counters", default=()
+)
+
+
+@contextlib.contextmanager
+def count_calls() -> Iterator[CallCounter]:
+    """Count every call() made in this block, in this thread or task (blocks may nest).
+
+    A contextvar, not a process-wide counter: calls made by other threads at the same time
+    are not counted (a thread started inside the block starts with an empty context).
+    """
+    counter = CallCounter()
+    token = _counters.set((*_counters.get(), counter))
+    try:
+        yield counter
+    finally:
+        _counters.reset(token)
 
 
 @dataclass
 class _Outcome:
     ok: bytes | None = None
     err: bytes | None = None
-    err_text: str = ""
-    why: str = ""  # "timeout" | "zero" | "vanished" when there is no reply
+    why: Reason | None = None  # TIMEOUT, ZERO_REPLIES or GONE when there is no reply
 
 
 def _error_from_reply(key: str, raw: bytes, service: str) -> BusError:
+    why = Reason.ERROR_REPLY
     try:
         reply = decode(raw, ErrorReply)
-        who = f"{reply.service} " if reply.service else ""
-        return BusError(reply.code, f"{who}{key}: {reply.message}", service=reply.service)
     except BusError:
         text = raw.decode("utf-8", "replace")
-        if "timeout" in text.lower():
-            return BusError(
-                ErrorCode.TIMEOUT, f"{key}: no answer in time ({text})", service=service
-            )
-        return BusError(ErrorCode.INTERNAL, f"{key}: error reply {text!r}", service=service)
+        return BusError(
+            ErrorCode.INTERNAL, f"{key}: error reply {text!r}", service=service, reason=why
+        )
+    who = f"{reply.service} " if reply.service else ""
+    if reply.code not in ErrorCode._value2member_map_:
+        msg = f"{who}{key}: unknown error code {reply.code!r}: {reply.message}"
+        return BusError(ErrorCode.INTERNAL, msg, service=reply.service, reason=why)
+    msg = f"{who}{key}: {reply.message}"
+    return BusError(ErrorCode(reply.code), msg, service=reply.service, reason=why)
 
 
 VANISH_GRACE_S = 1.5  # how long a zero-replies end waits for the instance's token to go
@@ -83,8 +132,8 @@ def _query(
             out.ok = reply.ok.payload.to_bytes()
         else:
             raw = reply.err.payload.to_bytes()
-            if raw == b"Timeout":  # zenoh's own: the get ran out of time
-                out.why = "timeout"
+            if raw == ZENOH_TIMEOUT:  # zenoh's own: the get ran out of time
+                out.why = Reason.TIMEOUT
             else:
                 out.err = raw
         done.set()
@@ -105,16 +154,17 @@ def _query(
     deadline = time.monotonic() + timeout
     while not done.wait(_WATCH_PERIOD):
         if presence is not None and not presence.is_alive(token):
-            out.why = "vanished"
+            out.why = Reason.GONE
             break
         if time.monotonic() > deadline + 0.5:  # zenoh's own timeout should have fired
-            out.why = "timeout"
+            out.why = Reason.TIMEOUT
             break
     if out.ok is None and out.err is None:
         cancel.cancel()
         if not out.why:
-            out.why = "timeout" if time.monotonic() >= deadline - 0.05 else "zero"
-        if out.why == "zero" and presence is not None:
+            late = time.monotonic() >= deadline - 0.05
+            out.why = Reason.TIMEOUT if late else Reason.ZERO_REPLIES
+        if out.why == Reason.ZERO_REPLIES and presence is not None:
             # the router ends a query when it drops the instance; the token's removal may
             # reach us a moment later (over 0.5 s seen on a loaded CI machine, with the
             # dropped peer's blocked link closing after 1 s): give it that moment, to say
@@ -123,7 +173,7 @@ def _query(
             if not gone:  # the cache may lag the router: ask it which tokens exist now
                 service = token.split("/")[1]
                 gone = keys.instance_of(token) not in presence.refresh(service, timeout=1.0)
-            out.why = "vanished" if gone else "zero"
+            out.why = Reason.GONE if gone else Reason.ZERO_REPLIES
     return out
 
 
@@ -165,21 +215,24 @@ def _no_reply_error(
             f"{name} {resource}: lost the connection to the zenoh router after {waited:.1f} s "
             "(is the router running and reachable?)",
             service="router",
+            reason=Reason.NO_ROUTER,
         )
     who = f"{name} (instance {inst})" if inst else name
-    if out.why == "vanished":
+    if out.why == Reason.GONE:
         return BusError(
             ErrorCode.NO_REPLY,
             f"{who} went away during {resource} after {waited:.1f} s: its liveliness token "
             "vanished (the process died, froze until its lease ran out, or was cut off)",
             service=name,
+            reason=Reason.GONE,
         )
-    if out.why == "timeout":
+    if out.why == Reason.TIMEOUT:
         return BusError(
             ErrorCode.TIMEOUT,
             f"{who} did not answer {resource} within {waited:.1f} s (hung, overloaded or cut "
             "off; `grasp status` shows hung services)",
             service=name,
+            reason=Reason.TIMEOUT,
         )
     denied = ""
     if security.active_identity:
@@ -192,6 +245,7 @@ def _no_reply_error(
         f"{who} gave zero replies to {resource} after {waited:.1f} s (it stopped serving, or "
         f"routes are still settling{denied})",
         service=name,
+        reason=Reason.ZERO_REPLIES,
     )
 
 
@@ -223,6 +277,7 @@ def call(
             f"{name} {resource}: the {len(data)}-byte request exceeds the {limit}-byte limit "
             "(refused before sending)",
             service=name,
+            reason=Reason.NOT_SENT,
         )
     direct = not service or bool(keys.instance_in(key))
     targets: list[tuple[str, str, str | None]] = []  # (key, instance, token to watch)
@@ -243,23 +298,21 @@ def call(
     for qkey, inst, token in tries:
         start = time.monotonic()
         out = _query(session, qkey, data, timeout, token)
-        with _lock:
-            STATS["calls"] += 1
-            STATS["bytes_out"] += len(data)
-            STATS["bytes_in"] += len(out.ok or out.err or b"")
+        for counter in _counters.get():
+            counter.add(resource, len(data), len(out.ok or out.err or b""))
         if out.ok is not None:
             return decode(out.ok, reply_type)
         if out.err is not None:
             raise _error_from_reply(key, out.err, name)
         if inst:
             mark_suspect(inst)
-            if out.why == "zero" and token:
+            if out.why == Reason.ZERO_REPLIES and token:
                 presence_of(session).forget(token)  # nothing serves it: a stale token
         err = _no_reply_error(session, service, resource, inst, out, time.monotonic() - start)
-        if err.service == "router":
+        if err.reason == Reason.NO_ROUTER:
             break
     nobody = not direct and len(targets) == 1 and targets[0][1] == "" and service
-    if err is not None and nobody and err.code == ErrorCode.NO_REPLY and err.service != "router":
+    if err is not None and nobody and err.reason == Reason.ZERO_REPLIES:
         err = BusError(
             ErrorCode.NO_REPLY,
             f"{key}: zero replies: no {name} is on the bus (no liveliness token; is it running?"
@@ -269,6 +322,7 @@ def call(
                 else ")"
             ),
             service=name,
+            reason=Reason.NOBODY,
         )
     assert err is not None
     raise err
@@ -284,10 +338,11 @@ def call_retry(
 ) -> T:
     """Like call(), but keep trying for up to ``startup`` s while nothing can answer.
 
-    "Nobody serves this key" is retried for every resource (routes settling at start-up, a
-    service being replaced); an instance that went away or gave zero replies only for
-    idempotent resources (IDEMPOTENT), where asking again cannot repeat an action. Timeouts
-    and error replies are never retried here.
+    Decided by ``BusError.reason`` (see RETRY_ALWAYS, RETRY_IDEMPOTENT): nobody on the bus is
+    retried for every resource (routes settling at start-up, a service being replaced); an
+    instance that went away or gave zero replies only for idempotent resources (IDEMPOTENT),
+    where asking again cannot repeat an action. Timeouts, error replies, a lost router and
+    requests refused before sending are never retried here.
     """
     try:
         resource = keys.parse(key)[2]
@@ -298,12 +353,19 @@ def call_retry(
         try:
             return call(session, key, request, reply_type, timeout=timeout)
         except BusError as err:
-            nobody = err.code == ErrorCode.NO_REPLY and "no liveliness token" in err.message
-            gone = err.code == ErrorCode.NO_REPLY and err.service != "router"
-            again = nobody or (gone and resource in IDEMPOTENT)
-            if not again or time.monotonic() > deadline:
+            if not retries(err.reason, resource) or time.monotonic() > deadline:
                 raise
             time.sleep(0.1)
+
+
+RETRY_ALWAYS = frozenset({Reason.NOBODY})
+RETRY_IDEMPOTENT = frozenset({Reason.NOBODY, Reason.GONE, Reason.ZERO_REPLIES})
+
+
+def retries(reason: Reason | None, resource: str) -> bool:
+    """Whether call_retry asks again after a failure of this reason on this resource."""
+    allowed = RETRY_IDEMPOTENT if resource in IDEMPOTENT else RETRY_ALWAYS
+    return reason in allowed
 
 
 def wait_alive(session: zenoh.Session, service: str, timeout: float = 30.0) -> list[str]:
@@ -315,7 +377,9 @@ def wait_alive(session: zenoh.Session, service: str, timeout: float = 30.0) -> l
             return tokens
         if time.monotonic() > deadline:
             raise BusError(
-                ErrorCode.TIMEOUT, f"{keys.alive(service)}: no live instance after {timeout:.0f} s"
+                ErrorCode.TIMEOUT,
+                f"{keys.alive(service)}: no live instance after {timeout:.0f} s",
+                reason=Reason.NOBODY,
             )
         time.sleep(0.1)
 

@@ -78,11 +78,6 @@ class Presence:
         with self._lock:
             return token in self._live
 
-    def gone_since(self, token: str) -> float | None:
-        """Monotonic time the token went, if it went while we watched."""
-        with self._lock:
-            return self._gone.get(token)
-
     def wait_alive(self, tokens: list[str], timeout: float) -> list[str]:
         """Wait up to ``timeout`` s until every token is live; return those still missing."""
         deadline = time.monotonic() + timeout

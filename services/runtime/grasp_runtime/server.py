@@ -85,11 +85,6 @@ class Service:
             with contextlib.suppress(OSError), open(instance_file, "w") as f:  # HEALTHCHECK
                 f.write(f"{name} {self.instance}\n")
 
-    @property
-    def token_key(self) -> str:
-        """This instance's liveliness key (motions name it as their owner)."""
-        return keys.alive(self.name, self.instance)
-
     def _health(self, _req: HealthRequest) -> HealthReply:
         with self._count_lock:
             in_flight, answered = self._in_flight - 1, self._answered  # minus this query
