@@ -16,6 +16,7 @@ from grasp_bus import keys
 from grasp_bus.errors import BusError, Reason
 from grasp_bus.messages import HealthReply
 from grasp_runtime.client import alive_instances, call
+from grasp_runtime.presence import presence_of
 
 
 class State(StrEnum):
@@ -65,7 +66,11 @@ def probe(session: zenoh.Session, service: str, instance: str, timeout: float) -
     try:
         reply = call(session, key, None, HealthReply, timeout=timeout)
     except BusError as err:
-        state = State.ABSENT if err.reason in (Reason.NOBODY, Reason.GONE) else State.HUNG
+        gone = err.reason in (Reason.NOBODY, Reason.GONE) or (
+            err.reason == Reason.ZERO_REPLIES
+            and instance not in presence_of(session).refresh(service, timeout=timeout)
+        )  # no token (any more): absent; a token and no answer: hung
+        state = State.ABSENT if gone else State.HUNG
         return Health(service, instance, state, error=err.message, reason=err.reason)
     return Health(service, instance, State.ALIVE, reply=reply)
 

@@ -106,7 +106,7 @@ class Service:
         except RuntimeError:  # pool shut down
             query.drop()
 
-    def _reply_error(self, query: zenoh.Query, code: ErrorCode | str, message: str) -> None:
+    def _reply_error(self, query: zenoh.Query, code: ErrorCode, message: str) -> None:
         log.warning("%s -> %s: %s", query.key_expr, code, message)
         publish.reply_err(
             query, ErrorReply(code=str(code), message=message, service=f"grasp-{self.name}")

@@ -8,8 +8,8 @@ import zenoh
 
 from grasp_bus import keys
 from grasp_bus.errors import BusError, ErrorCode
-from grasp_bus.messages import GripperReply, GripperRequest
-from grasp_runtime.client import alive_instances, call, call_retry, wait_alive
+from grasp_bus.messages import GripperReply, GripperRequest, encode
+from grasp_runtime.client import alive_instances, call, call_retry, count_calls, wait_alive
 from grasp_runtime.config import make_config
 from grasp_runtime.server import Handler, Service
 
@@ -119,3 +119,20 @@ def test_concurrent_queries_do_not_block_each_other(served, session):
     assert time.monotonic() - t0 < 1.0
     slow.join()
     assert results[0].command == "close"
+
+
+def test_count_calls_counts_its_own_block_only(served, session):
+    """Nested blocks each count their calls; a call from another thread counts in none."""
+    call_retry(session, _key("gripper"), _req("open"), GripperReply)
+    with count_calls() as outer:
+        call(session, _key("gripper"), _req("open"), GripperReply)
+        with count_calls() as inner:
+            call(session, _key("gripper"), _req("open"), GripperReply)
+        other = threading.Thread(
+            target=call, args=(session, _key("gripper"), _req("open"), GripperReply)
+        )
+        other.start()
+        other.join()
+    assert (inner.calls, outer.calls) == (1, 2) and outer.by_resource == {"gripper": 2}
+    assert outer.bytes_out == 2 * len(encode(_req("open"))) and outer.bytes_in > 0
+    assert outer.totals() == {"calls": 2, "bytes_out": outer.bytes_out, "bytes_in": outer.bytes_in}
