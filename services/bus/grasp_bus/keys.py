@@ -9,18 +9,13 @@ from __future__ import annotations
 PREFIX = "grasp"
 VERSION = "v3"
 
-# Every zgrasp service, declared once, in start order: name -> the module its process runs
-# (``python -m``). grasp-stack, ``grasp status``, the tests and the benches derive from it.
-SERVICE_MODULES = {
-    "sim": "grasp_sim.main",
-    "detector": "grasp_detector.main",
-    "angle": "grasp_angle.main",
-    "planner": "grasp_planner.main",
-}
-SERVICES = (*SERVICE_MODULES, "operator")  # every name under grasp/<service>/ but the router
-# The services a pick needs (``grasp status`` checks these by default). grasp-router answers
-# health too, under grasp/router/ (zenohd does not, so it is reported but not required).
-NEEDED = tuple(SERVICE_MODULES)
+# Every name under grasp/<service>/ but the router, in start order. How each one runs (module,
+# image, dependencies) is grasp_ops.wiring's table, checked against these names.
+SERVICES = ("sim", "detector", "angle", "planner", "operator")
+# The services a pick needs (``grasp status`` checks these by default; grasp-stack runs them).
+# grasp-router answers health too, under grasp/router/ (zenohd does not, so it is reported
+# but not required).
+NEEDED = ("sim", "detector", "angle", "planner")
 
 
 def key(service: str, resource: str, version: str = VERSION) -> str:

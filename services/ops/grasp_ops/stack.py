@@ -25,11 +25,11 @@ from concurrent.futures import ThreadPoolExecutor
 
 import zenoh
 
-from grasp_bus import keys
 from grasp_bus.errors import BusError, ErrorCode
 from grasp_ops.health import State, probe
 from grasp_ops.launch import spawn, wait_endpoint
 from grasp_ops.supervise import Child, Policy
+from grasp_ops.wiring import STACK_MODULES
 from grasp_runtime import security
 from grasp_runtime.client import wait_alive
 from grasp_runtime.config import make_config
@@ -38,7 +38,7 @@ from grasp_runtime.presence import presence_of
 
 log = logging.getLogger("grasp-stack")
 
-SERVICES: list[tuple[str, str]] = list(keys.SERVICE_MODULES.items())  # (name, module), in order
+SERVICES: list[tuple[str, str]] = list(STACK_MODULES.items())  # (name, module), in order
 
 
 def installed_services() -> list[str]:

@@ -1,0 +1,283 @@
+"""The wiring table: every zgrasp process, how it runs, in which image, on what it depends.
+
+One table for both ways of running the stack: grasp-stack starts the ``stack`` rows in this
+order with ``python -m <module>``; docker-compose.yml runs the same rows as containers. The
+compose file stays hand-written (it carries comments, profiles and overrides people edit) and
+is *checked* against this table: ``python -m grasp_ops.wiring`` (and services/ops/tests)
+fails when its images, Dockerfiles, dependencies, ENTRYPOINTs, HEALTHCHECKs or console
+scripts drift from it. The bus names themselves are the contract's (grasp_bus.keys.SERVICES).
+"""
+
+from __future__ import annotations
+
+import json
+import re
+import sys
+import tomllib
+from dataclasses import dataclass
+from pathlib import Path
+
+from grasp_bus import keys
+
+ROUTER_COMPOSE = "zenoh"  # the router's compose service (other rows depend on it by this name)
+
+
+@dataclass(frozen=True)
+class Wire:
+    """One process of the stack."""
+
+    name: str  # its name on the bus (grasp/<name>/...) and in grasp-stack --services
+    module: str  # what grasp-stack runs (python -m), and its console script's target
+    script: str  # the console script: the image's ENTRYPOINT
+    package: str  # the folder of its pyproject.toml (which declares ``script``)
+    compose: str  # its service in docker-compose.yml
+    image: str  # the image compose runs
+    dockerfile: str  # the Dockerfile that builds it ("" for an upstream image)
+    depends_on: tuple[str, ...] = ("router",)  # rows (names) it needs up first
+    healthcheck: bool = True  # the image's HEALTHCHECK is grasp_ops.healthcheck <name>
+    stack: bool = True  # grasp-stack starts it (the operator is a CLI, run on demand)
+    variants: tuple[str, ...] = ()  # more compose services of the same image (profiles)
+
+
+def _svc(name: str, **kw: object) -> Wire:
+    return Wire(
+        name=name,
+        module=f"grasp_{name}.main",
+        script=f"grasp-{name}",
+        package=f"services/{name}",
+        compose=f"grasp-{name}",
+        image=f"zgrasp/grasp-{name}:0.1.0",
+        dockerfile=f"services/{name}/Dockerfile",
+        **kw,  # type: ignore[arg-type]
+    )
+
+
+ROUTER = Wire(
+    name="router",
+    module="grasp_ops.router",
+    script="grasp-router",
+    package="services/ops",
+    compose=ROUTER_COMPOSE,
+    image="eclipse/zenoh:1.10.2",  # docker-compose.local.yml swaps in docker/router.Dockerfile
+    dockerfile="",
+    depends_on=(),
+    healthcheck=False,  # zenohd has none (the project's router image has one)
+    stack=False,  # grasp-stack starts it first, on its own terms
+)
+# In start order.
+WIRING: tuple[Wire, ...] = (
+    ROUTER,
+    _svc("sim"),
+    _svc("detector", variants=("grasp-detector-classic",)),
+    _svc("angle"),
+    _svc("planner"),
+    Wire(
+        name="operator",
+        module="grasp_operator.cli",
+        script="grasp",
+        package="services/operator",
+        compose="grasp-operator",
+        image="zgrasp/grasp-operator:0.1.0",
+        dockerfile="services/operator/Dockerfile",
+        healthcheck=False,
+        stack=False,
+    ),
+)
+BUILD_ONLY = {"grasp-base": "docker/base.Dockerfile"}  # compose services that only build
+STACK_MODULES: dict[str, str] = {w.name: w.module for w in WIRING if w.stack}
+
+
+def wire(name: str) -> Wire:
+    """The row of that name."""
+    return next(w for w in WIRING if w.name == name)
+
+
+# --- the minimal YAML reader (PyYAML is not a dependency) ---------------------------------
+
+
+def _strip_comment(line: str) -> str:
+    quote = ""
+    for i, ch in enumerate(line):
+        if quote:
+            quote = "" if ch == quote else quote
+        elif ch in "\"'":
+            quote = ch
+        elif ch == "#" and (i == 0 or line[i - 1] in " \t"):
+            return line[:i].rstrip()
+    return line.rstrip()
+
+
+def _split_top(text: str) -> list[str]:
+    parts, depth, quote, cur = [], 0, "", ""
+    for ch in text:
+        if quote:
+            quote = "" if ch == quote else quote
+        elif ch in "\"'":
+            quote = ch
+        elif ch in "[{":
+            depth += 1
+        elif ch in "]}":
+            depth -= 1
+        elif ch == "," and depth == 0:
+            parts.append(cur.strip())
+            cur = ""
+            continue
+        cur += ch
+    return [p for p in [*parts, cur.strip()] if p]
+
+
+def _flow(text: str, anchors: dict[str, object]) -> object:
+    text = text.strip()
+    if text.startswith("*"):
+        return anchors[text[1:]]
+    if text.startswith("[") and text.endswith("]"):
+        return [_flow(p, anchors) for p in _split_top(text[1:-1])]
+    if text.startswith("{") and text.endswith("}"):
+        pairs = (p.partition(":") for p in _split_top(text[1:-1]))
+        return {k.strip(): _flow(v, anchors) for k, _, v in pairs}
+    if text.startswith('"'):
+        return json.loads(text)
+    if text.startswith("'"):
+        return text[1:-1].replace("''", "'")
+    return text
+
+
+def parse_compose(text: str) -> dict:
+    """Read a compose file: the subset of YAML ours use (PyYAML is not a dependency).
+
+    Block and flow maps, flow lists of scalars, anchors (``&a``), aliases (``*a``) and merges
+    (``<<: *a``); anything else is a ValueError naming the line, so the check never passes on
+    a file it misread.
+    """
+    lines = []
+    for n, raw in enumerate(text.splitlines(), 1):
+        line = _strip_comment(raw)
+        if line.strip():
+            lines.append((n, len(line) - len(line.lstrip(" ")), line.strip()))
+    anchors: dict[str, object] = {}
+
+    def block(i: int, indent: int) -> tuple[dict, int]:
+        explicit: dict = {}
+        merged: dict = {}
+        while i < len(lines) and lines[i][1] == indent:
+            n, _, content = lines[i]
+            key, colon, rest = content.partition(":")
+            if not colon or content.startswith("- "):
+                raise ValueError(f"line {n}: unsupported YAML {content!r}")
+            rest, anchor, i = rest.strip(), None, i + 1
+            if rest.startswith("&"):
+                anchor, _, rest = rest[1:].partition(" ")
+            if rest:
+                val = _flow(rest, anchors)
+            elif i < len(lines) and lines[i][1] > indent:
+                val, i = block(i, lines[i][1])
+            else:
+                val = None
+            if anchor:
+                anchors[anchor] = val
+            if key == "<<":
+                merged.update(val)  # type: ignore[arg-type]
+            else:
+                explicit[key.strip()] = val
+        if i < len(lines) and lines[i][1] > indent:
+            raise ValueError(f"line {lines[i][0]}: unexpected indentation")
+        return {**merged, **explicit}, i
+
+    doc, _ = block(0, 0) if lines else ({}, 0)
+    return doc
+
+
+# --- the check --------------------------------------------------------------------------
+
+
+def _dockerfile(path: Path) -> tuple[list[str] | None, list[str] | None]:
+    """(ENTRYPOINT, HEALTHCHECK's CMD) of a Dockerfile, each None if it has none."""
+    text = re.sub(r"\\\n", " ", path.read_text())
+    entry = re.search(r"^ENTRYPOINT\s+(\[.*\])\s*$", text, re.M)
+    health = re.search(r"^HEALTHCHECK\s.*?CMD\s+(\[.*\])\s*$", text, re.M)
+    return (
+        json.loads(entry.group(1)) if entry else None,
+        json.loads(health.group(1)) if health else None,
+    )
+
+
+def _check_image(w: Wire, root: Path) -> list[str]:
+    bad = []
+    entry, health = _dockerfile(root / w.dockerfile)
+    if entry != [w.script]:
+        bad.append(f"{w.dockerfile}: ENTRYPOINT {entry}, the table says [{w.script!r}]")
+    want = ["python", "-m", "grasp_ops.healthcheck", w.name] if w.healthcheck else None
+    if health != want:
+        bad.append(f"{w.dockerfile}: HEALTHCHECK CMD {health}, the table says {want}")
+    return bad
+
+
+def _check_wire(w: Wire, services: dict, root: Path) -> list[str]:
+    bad = []
+    scripts = tomllib.loads((root / w.package / "pyproject.toml").read_text())["project"]
+    target = scripts.get("scripts", {}).get(w.script)
+    if target != f"{w.module}:main":
+        bad.append(f"{w.package}/pyproject.toml: {w.script} = {target!r}, not {w.module}:main")
+    for compose in (w.compose, *w.variants):
+        svc = services.get(compose)
+        if svc is None:
+            bad.append(f"docker-compose.yml: no service {compose} ({w.name} in the table)")
+            continue
+        if svc.get("image") != w.image:
+            bad.append(f"docker-compose.yml {compose}: image {svc.get('image')}, not {w.image}")
+        built = (svc.get("build") or {}).get("dockerfile", "")
+        if built != w.dockerfile:
+            bad.append(f"docker-compose.yml {compose}: dockerfile {built!r}, not {w.dockerfile!r}")
+        deps = sorted(svc.get("depends_on") or [])
+        want = sorted(wire(d).compose for d in w.depends_on)
+        if deps != want:
+            bad.append(f"docker-compose.yml {compose}: depends_on {deps}, the table says {want}")
+    if w.dockerfile:
+        bad += _check_image(w, root)
+    return bad
+
+
+def drift(root: Path) -> list[str]:
+    """Every way docker-compose.yml, the Dockerfiles and pyprojects differ from WIRING."""
+    bad = []
+    names = tuple(w.name for w in WIRING if w is not ROUTER)
+    if names != keys.SERVICES or tuple(STACK_MODULES) != keys.NEEDED:
+        bad.append(f"grasp_bus.keys: SERVICES {keys.SERVICES} / NEEDED {keys.NEEDED} vs {names}")
+    services = parse_compose((root / "docker-compose.yml").read_text()).get("services") or {}
+    known = {c for w in WIRING for c in (w.compose, *w.variants)} | set(BUILD_ONLY)
+    bad += [
+        f"docker-compose.yml: service {s} is not in the table" for s in services if s not in known
+    ]
+    for w in WIRING:
+        bad += _check_wire(w, services, root)
+    for name, dockerfile in BUILD_ONLY.items():
+        built = ((services.get(name) or {}).get("build") or {}).get("dockerfile")
+        if built != dockerfile:
+            bad.append(f"docker-compose.yml {name}: dockerfile {built!r}, not {dockerfile!r}")
+    local = parse_compose((root / "docker-compose.local.yml").read_text())["services"]
+    router = (local.get(ROUTER_COMPOSE) or {}).get("build", {}).get("dockerfile")
+    if router != "docker/router.Dockerfile":
+        bad.append(f"docker-compose.local.yml: the router is built from {router!r}")
+    else:
+        bad += _check_image(
+            Wire(**{**ROUTER.__dict__, "dockerfile": router, "healthcheck": True}), root
+        )
+    return bad
+
+
+def main(argv: list[str] | None = None) -> int:
+    """Print the table; check the compose files against it (exit 1 on drift)."""
+    argv = sys.argv[1:] if argv is None else argv
+    root = Path(argv[0]) if argv else Path.cwd()
+    for w in WIRING:
+        deps = ",".join(w.depends_on) or "-"
+        print(f"{w.name:<9} {w.module:<20} {w.compose:<15} {w.image:<28} after {deps}")
+    problems = drift(root)
+    for p in problems:
+        print(f"drift: {p}", file=sys.stderr)
+    print("docker-compose.yml matches the table" if not problems else f"{len(problems)} drifts")
+    return 1 if problems else 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
