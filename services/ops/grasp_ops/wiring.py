@@ -254,6 +254,9 @@ def drift(root: Path) -> list[str]:
         built = ((services.get(name) or {}).get("build") or {}).get("dockerfile")
         if built != dockerfile:
             bad.append(f"docker-compose.yml {name}: dockerfile {built!r}, not {dockerfile!r}")
+    for override in ("docker-compose.secure.yml", "docker-compose.local.yml"):
+        named = parse_compose((root / override).read_text()).get("services") or {}
+        bad += [f"{override}: service {s} is not in the table" for s in named if s not in known]
     local = parse_compose((root / "docker-compose.local.yml").read_text())["services"]
     router = (local.get(ROUTER_COMPOSE) or {}).get("build", {}).get("dockerfile")
     if router != "docker/router.Dockerfile":
