@@ -88,6 +88,7 @@ def _edit(path: Path, old: str, new: str) -> None:
             "grasp_angle.cli:main",
             "grasp-angle",
         ),
+        ("docker-compose.secure.yml", "  grasp-angle:\n", "  grasp-angel:\n", "grasp-angel is not"),
         (
             "docker/router.Dockerfile",
             '"router"]',
