@@ -18,7 +18,11 @@ from grasp_runtime.server import Handler, Service
 REQ = GripperRequest(command="open", owner=["grasp/operator/v3/alive/test"], motion_id="t")
 
 
+BUSY = threading.Event()
+
+
 def _busy(req: GripperRequest) -> GripperReply:
+    BUSY.set()
     time.sleep(3.0)
     return GripperReply(command=req.command, opening=0.0)
 
@@ -43,7 +47,7 @@ def test_alive_hung_absent(session, one_worker):
     key = keys.key("probed", "gripper")
     busy = threading.Thread(target=call_retry, args=(session, key, REQ, GripperReply, 10))
     busy.start()
-    time.sleep(0.5)  # the single worker is now asleep for 3 s
+    assert BUSY.wait(10)  # the single worker is now asleep for 3 s
     h = probe(session, "probed", one_worker.instance, timeout=0.5)
     busy.join()
     assert h.state == State.HUNG and h.reason == Reason.TIMEOUT and h.pid is None

@@ -1,7 +1,8 @@
 """A service process whose handlers never answer in time: a test kills it mid-call.
 
 Usage: python slow_server.py ENDPOINT SERVICE. Serves ``gripper`` (a motion: never retried)
-and ``estimate`` (idempotent) on SERVICE, each sleeping 60 s; prints "ready" once serving.
+and ``estimate`` (idempotent) on SERVICE, each sleeping 60 s; prints "ready" once serving and
+"busy" when a query arrives.
 """
 
 import sys
@@ -15,6 +16,7 @@ from grasp_runtime.server import Handler, Service
 
 
 def _slow(req: GripperRequest) -> GripperReply:
+    print("busy", flush=True)  # the test kills this process once it reads this
     time.sleep(60)
     return GripperReply(command=req.command, opening=0.0)
 

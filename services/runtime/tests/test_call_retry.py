@@ -87,8 +87,16 @@ def slow_process(router, tmp_path):
         p.stop()
 
 
-def _kill_later(proc: Proc, delay: float) -> threading.Timer:
-    t = threading.Timer(delay, os.kill, (proc.pid, signal.SIGKILL))
+def _kill_when_busy(proc: Proc) -> threading.Thread:
+    """SIGKILL the process once its handler has the query (mid-call, whatever the load)."""
+
+    def kill() -> None:
+        deadline = time.monotonic() + 30
+        while "busy" not in proc.log() and time.monotonic() < deadline:
+            time.sleep(0.02)
+        os.kill(proc.pid, signal.SIGKILL)
+
+    t = threading.Thread(target=kill)
     t.start()
     return t
 
@@ -166,7 +174,7 @@ def test_error_reply_is_not_retried(session, serve):
 
 def test_gone_during_a_motion_is_not_retried(session, slow_process):
     proc = slow_process("rtgonemotion", session)
-    killer = _kill_later(proc, 0.5)
+    killer = _kill_when_busy(proc)
     t0 = time.monotonic()
     with pytest.raises(BusError) as e:
         call_retry(session, keys.key("rtgonemotion", "gripper"), REQ, GripperReply, 20, 20)
@@ -177,10 +185,17 @@ def test_gone_during_a_motion_is_not_retried(session, slow_process):
 
 def test_gone_during_an_idempotent_call_is_retried(session, slow_process, router, serve):
     proc = slow_process("rtgoneidem", session)
-    killer = _kill_later(proc, 0.5)
-    serve("rtgoneidem", {"estimate": Handler(GripperRequest, _opened)}, delay=2.0)
+    killer = _kill_when_busy(proc)
     t0 = time.monotonic()
-    rep = call_retry(session, keys.key("rtgoneidem", "estimate"), REQ, GripperReply, 20, 20)
-    killer.join()
-    assert rep.opening == 0.05 and not proc.alive()
+    done: list[GripperReply] = []
+    caller = threading.Thread(
+        target=lambda: done.append(
+            call_retry(session, keys.key("rtgoneidem", "estimate"), REQ, GripperReply, 20, 20)
+        )
+    )
+    caller.start()
+    killer.join()  # the first instance died mid-call; a second one comes up only now
+    serve("rtgoneidem", {"estimate": Handler(GripperRequest, _opened)})
+    caller.join(timeout=30)
+    assert done and done[0].opening == 0.05 and not proc.alive()
     assert time.monotonic() - t0 < 15
