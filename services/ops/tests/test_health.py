@@ -56,3 +56,27 @@ def test_alive_hung_absent(session, one_worker):
     h = probe(session, "probed", "no-such-instance", timeout=1)
     assert h.state == State.ABSENT and h.reason == Reason.ZERO_REPLIES
     assert overall([]) == State.ABSENT and probe_service(session, "nobody", timeout=1) == []
+
+
+def test_container_healthcheck(router, tmp_path, monkeypatch, capsys):
+    """The images' HEALTHCHECK probes the instance its container's service wrote down."""
+    from grasp_ops import healthcheck
+    from grasp_runtime.server import INSTANCE_FILE_ENV
+
+    path = tmp_path / "instance"
+    monkeypatch.setenv(INSTANCE_FILE_ENV, str(path))
+    monkeypatch.setenv("GRASP_ZENOH_CONNECT", router)
+    assert healthcheck.main(["checked"]) == 1  # no file yet: still starting
+    with zenoh.open(make_config(connect=[router])) as s:
+        svc = Service(s, "checked", {})
+        try:
+            assert path.read_text().split() == ["checked", svc.instance]
+            assert healthcheck.main(["checked"]) == 0
+            assert healthcheck.main(["other"]) == 1
+        finally:
+            svc.close()
+    path.write_text("checked gone-instance\n")
+    assert healthcheck.main(["checked"]) == 1
+    err = capsys.readouterr().err
+    assert "no instance file" in err and "names checked, not other" in err
+    assert "grasp-checked gone-instance is absent" in err
