@@ -199,3 +199,26 @@ def test_gone_during_an_idempotent_call_is_retried(session, slow_process, router
     caller.join(timeout=30)
     assert done and done[0].opening == 0.05 and not proc.alive()
     assert time.monotonic() - t0 < 15
+
+
+def test_a_lost_router_is_not_retried(tmp_path):
+    from grasp_ops.launch import start_router
+
+    endpoint, router = start_router(str(tmp_path / "router.log"))
+    try:
+        with zenoh.open(make_config(connect=[endpoint], connect_timeout=10)) as s:
+            deadline = time.monotonic() + 10
+            while not s.info.routers_zid():
+                assert time.monotonic() < deadline
+                time.sleep(0.05)
+            router.stop()
+            while s.info.routers_zid():  # the session notices its link closed
+                assert time.monotonic() < deadline + 10
+                time.sleep(0.05)
+            t0 = time.monotonic()
+            with pytest.raises(BusError) as e:
+                call_retry(s, keys.key("rtlost", "estimate"), REQ, GripperReply, 2, startup=20)
+        assert e.value.reason == Reason.NO_ROUTER and e.value.service == "router"
+        assert time.monotonic() - t0 < 10  # not retried for the 20 s of startup
+    finally:
+        router.stop()
