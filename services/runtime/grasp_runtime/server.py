@@ -85,11 +85,6 @@ class Service:
             with contextlib.suppress(OSError), open(instance_file, "w") as f:  # HEALTHCHECK
                 f.write(f"{name} {self.instance}\n")
 
-    @property
-    def token_key(self) -> str:
-        """This instance's liveliness key (motions name it as their owner)."""
-        return keys.alive(self.name, self.instance)
-
     def _health(self, _req: HealthRequest) -> HealthReply:
         with self._count_lock:
             in_flight, answered = self._in_flight - 1, self._answered  # minus this query
@@ -111,7 +106,7 @@ class Service:
         except RuntimeError:  # pool shut down
             query.drop()
 
-    def _reply_error(self, query: zenoh.Query, code: ErrorCode | str, message: str) -> None:
+    def _reply_error(self, query: zenoh.Query, code: ErrorCode, message: str) -> None:
         log.warning("%s -> %s: %s", query.key_expr, code, message)
         publish.reply_err(
             query, ErrorReply(code=str(code), message=message, service=f"grasp-{self.name}")
