@@ -129,9 +129,10 @@ def test_robot_description_is_typed_and_checked():
         decode(encode({**msgspec.to_builtins(desc), "params": {}}), RobotDescription)
 
 
-def test_detect_request_for_a_frame_carries_the_camera_height():
-    """A Frame's camera pose is in the world frame, whose z = 0 is the table top."""
-    from grasp_bus.messages import CameraModel, Frame
+def test_detect_request_for_a_frame_carries_the_camera():
+    """v3: the request carries the Frame's whole CameraModel; its height is read from the pose
+    (world z = 0 is the table top), and a camera that cannot have taken the image is refused."""
+    from grasp_bus.messages import CameraModel, Frame, camera_height
 
     img = Image.from_array(np.zeros((4, 4, 3), np.uint8))
     cam = CameraModel(fx=200, fy=200, cx=2, cy=2, width=4, height=4,
@@ -139,8 +140,13 @@ def test_detect_request_for_a_frame_carries_the_camera_height():
     frame = Frame(seq=9, stamp=0.0, sim_time=0.0, image=img, camera=cam, arm_q=[0] * 4,
                   scene_seed=1)  # fmt: skip
     req = DetectRequest.for_frame(frame, min_score=0.3)
-    assert (req.seq, req.min_score, req.camera_height) == (9, 0.3, 0.37)
-    assert decode(encode(req), DetectRequest).camera_height == 0.37
-    for bad in (0.0, -1.0, 11.0):
-        with pytest.raises(BusError, match=r"camera_height must lie in \(0, 10.0\] m"):
-            decode(encode(DetectRequest(image=img, camera_height=bad)), DetectRequest)
+    assert (req.seq, req.min_score, req.camera) == (9, 0.3, cam)
+    assert camera_height(decode(encode(req), DetectRequest).camera) == 0.37
+    assert decode(encode(DetectRequest(image=img)), DetectRequest).camera is None  # plain client
+    for z in (0.0, -1.0, 11.0):
+        bad = msgspec.structs.replace(cam, position=[0.1, -0.2, z])
+        with pytest.raises(BusError, match=r"height above the table must lie in \(0, 10.0\] m"):
+            decode(encode(DetectRequest(image=img, camera=bad)), DetectRequest)
+    with pytest.raises(BusError, match="the camera is 8x4 but the image is 4x4"):
+        wide = msgspec.structs.replace(cam, width=8)
+        decode(encode(DetectRequest(image=img, camera=wide)), DetectRequest)

@@ -33,7 +33,10 @@ def served():
 def test_checkpoint_is_small_and_documented(detector):
     assert DEFAULT_WEIGHTS.stat().st_size < 20e6
     meta = detector.meta
-    assert meta["args"]["command"].startswith("python -m grasp_detector_train.train")
+    # trained before the detector's training moved to its own package (grasp_detector_train)
+    assert meta["args"]["command"].startswith(
+        ("python -m grasp_detector.train", "python -m grasp_detector_train.train")
+    )
     assert meta["epoch"] >= 1 and "val" in meta["metrics"]
     assert detector.model_id.startswith("faster-rcnn-compact-")
     assert detector.model_id in (WEIGHTS_DIR / "MODEL_CARD.md").read_text()
