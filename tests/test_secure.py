@@ -17,7 +17,7 @@ import zenoh
 from stacks import LocalStack
 
 from grasp_bus import keys
-from grasp_bus.errors import BusError, ErrorCode
+from grasp_bus.errors import BusError, ErrorCode, Reason
 from grasp_bus.messages import (
     ExecuteRequest,
     GripperRequest,
@@ -124,6 +124,7 @@ def test_the_operator_cannot_move_the_arm_but_can_always_stop_it(stack):
         with pytest.raises(BusError) as e:
             mover.execute(_nudge(s, q0), 5)
         assert e.value.code == ErrorCode.NO_REPLY and "access control" in e.value.message
+        assert e.value.reason == Reason.DENIED  # code branches on the reason, not the text
         with pytest.raises(BusError):
             mover.gripper(GripperRequest(command="close"), 5)
         st = _state(s)

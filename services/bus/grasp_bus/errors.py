@@ -29,8 +29,9 @@ class ErrorCode(StrEnum):
 class Reason(StrEnum):
     """Why a bus call ended without a good reply (set by grasp_runtime.client.call).
 
-    There is no "denied": Zenoh's access control answers a denied query with silence, which
-    a caller cannot tell from ZERO_REPLIES or NOBODY; on a secure bus their messages say so.
+    Zenoh's access control answers a denied query with silence (zero replies, no error), so
+    DENIED is what a secure session calls zero replies from an instance that is on the bus;
+    on an open bus the same outcome is ZERO_REPLIES.
     """
 
     TIMEOUT = "timeout"  # the instance holds its token but did not answer in time
@@ -38,6 +39,7 @@ class Reason(StrEnum):
     NOBODY = "nobody"  # no instance of the service is on the bus (no liveliness token)
     GONE = "gone"  # the instance's liveliness token vanished during the call
     NO_ROUTER = "no_router"  # this session lost its router
+    DENIED = "denied"  # secure bus: zero replies from an instance that is there (access control)
     ERROR_REPLY = "error_reply"  # the service answered with an error reply (see the code)
     NOT_SENT = "not_sent"  # refused on the caller's side before sending (e.g. too large)
 

@@ -234,16 +234,19 @@ def _no_reply_error(
             service=name,
             reason=Reason.TIMEOUT,
         )
-    denied = ""
     if security.active_identity:
-        denied = (
-            f"; on this secure bus the router's access control also answers nothing when it "
-            f"denies {security.active_identity!r} the call"
+        return BusError(
+            ErrorCode.NO_REPLY,
+            f"{who} gave zero replies to {resource} after {waited:.1f} s although it is on the "
+            f"bus: on this secure bus the router's access control answers nothing when it "
+            f"denies {security.active_identity!r} the call (or routes are still settling)",
+            service=name,
+            reason=Reason.DENIED,
         )
     return BusError(
         ErrorCode.NO_REPLY,
         f"{who} gave zero replies to {resource} after {waited:.1f} s (it stopped serving, or "
-        f"routes are still settling{denied})",
+        "routes are still settling)",
         service=name,
         reason=Reason.ZERO_REPLIES,
     )
@@ -312,7 +315,7 @@ def call(
         if err.reason == Reason.NO_ROUTER:
             break
     nobody = not direct and len(targets) == 1 and targets[0][1] == "" and service
-    if err is not None and nobody and err.reason == Reason.ZERO_REPLIES:
+    if err is not None and nobody and err.reason in (Reason.ZERO_REPLIES, Reason.DENIED):
         err = BusError(
             ErrorCode.NO_REPLY,
             f"{key}: zero replies: no {name} is on the bus (no liveliness token; is it running?"
