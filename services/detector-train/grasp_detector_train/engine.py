@@ -20,7 +20,8 @@ import torch
 from tqdm import tqdm
 
 from grasp_detector.model import CLASSES
-from grasp_detector.presets import TrainPreset, to_tensor
+from grasp_detector.presets import to_tensor
+from grasp_detector_train.augment import TrainPreset
 
 
 class NonFiniteLoss(RuntimeError):

@@ -41,6 +41,7 @@ from pathlib import Path
 import numpy as np
 from tqdm import tqdm
 
+from grasp_bus.messages import SCORE_THRESHOLD
 from grasp_detector.boxes import iou
 
 log = logging.getLogger("grasp-detector.mine")
@@ -48,7 +49,7 @@ log = logging.getLogger("grasp-detector.mine")
 MAX_IOU = 0.3  # a mined box overlaps every object less than this (as the verifier's background)
 MERGE_IOU = 0.6  # mined boxes of one image overlapping more than this are one box
 MISS_TRUNCATION = 0.75  # objects cut more than this need not be found (issue 15's bar)
-MISS_SCORE = 0.5  # the served score threshold (detect.DEFAULT_SCORE_THRESHOLD)
+MISS_SCORE = SCORE_THRESHOLD  # a miss is what the served threshold would miss
 
 
 def _object_boxes(record: dict, anns: list[dict]) -> np.ndarray:
@@ -110,16 +111,7 @@ class Miner:
 
     def outputs(self, rgb: np.ndarray, camera_height: float | None = None) -> tuple[dict, dict]:
         """(Faster R-CNN alone after per-class NMS, the pair) for one RGB frame."""
-        import torch
-
-        from grasp_detector.detect import class_nms
-
-        d = self.det
-        with d._lock, torch.inference_mode():
-            merged = d.network_output(rgb)
-            return class_nms(merged), d._rescore(
-                rgb, merged, d.verifier, camera_height=camera_height
-            )
+        return self.det.raw_and_verified(rgb, camera_height)
 
 
 def mine(root: Path, miner: Miner, min_score: float, progress: bool = True) -> dict:

@@ -1,14 +1,17 @@
 r"""Train the Faster R-CNN detector from scratch on grasp_sim detection data.
 
     python -m grasp_detector_train.train --data data/detection --data data/detection_s1 \
-        --minutes 42 --out out/detector/compact \
-        --export services/detector/grasp_detector/weights/detector.pt
+        --minutes 42 --out out/detector/compact --export out/detector/compact.pt
 
 Validation uses the ``test`` split of the first --data folder (never trained on). The run
 folder gets last.pt (full state, for --resume), best.pt (servable, best validation mAP),
-final.pt (servable, end of the schedule), log.jsonl and MODEL_CARD.md; --export copies
-final.pt and the card where the service loads them from. With --minutes the cosine schedule
-runs on wall-clock time, so the run ends annealed when its budget is spent.
+final.pt (servable, end of the schedule), log.jsonl and RUN.md (a short summary); --export
+copies final.pt to the path it names. With --minutes the cosine schedule runs on wall-clock
+time, so the run ends annealed when its budget is spent.
+
+The verifiers train apart (grasp_detector_train.verifier_train). The flags that made the
+served weights are in services/detector-train/recipe.toml, and
+``python -m grasp_detector_train.recipe replay`` runs them all in order.
 """
 
 from __future__ import annotations
@@ -30,7 +33,7 @@ from tqdm import tqdm
 
 from grasp_detector.checkpoint import read_state, save_checkpoint
 from grasp_detector.model import BACKBONES, ModelConfig, build_model
-from grasp_detector.presets import TrainPreset
+from grasp_detector_train.augment import TrainPreset
 from grasp_detector_train.engine import (
     DetectionSet,
     NonFiniteLoss,
@@ -45,7 +48,7 @@ log = logging.getLogger("grasp-detector.train")
 
 
 def get_args_parser() -> argparse.ArgumentParser:
-    """Training flags; the defaults are the recipe of the shipped weights."""
+    """Training flags (the served detector's are in recipe.toml, not these defaults)."""
     p = argparse.ArgumentParser(
         prog="python -m grasp_detector_train.train", description=__doc__.split("\n\n")[0]
     )
@@ -87,7 +90,7 @@ def get_args_parser() -> argparse.ArgumentParser:
     )
     p.add_argument("--eval-every", type=int, default=2, help="validate every N epochs (and last)")
     p.add_argument("--out", type=Path, default=Path("out/detector/run"), help="run folder")
-    p.add_argument("--export", type=Path, default=None, help="copy final.pt (and card) here")
+    p.add_argument("--export", type=Path, default=None, help="copy final.pt to this path")
     p.add_argument("--resume", type=Path, default=None, help="continue from a last.pt")
     p.add_argument("--limit", type=int, default=None, help="train on the first N images (smoke)")
     p.add_argument(
@@ -101,20 +104,6 @@ def get_args_parser() -> argparse.ArgumentParser:
         help="also train the datasets' false_boxes (a pair's mined false positives, "
         "grasp_detector_train.mine) as background RoIs",
     )
-    p.add_argument(
-        "--verifier-minutes",
-        type=float,
-        default=0.0,
-        help="then train the crop verifier (grasp_detector_train.verifier_train) this long; 0 = skip",
-    )
-    p.add_argument(
-        "--verifier-data",
-        type=Path,
-        action="append",
-        default=None,
-        help="datasets with unknown_boxes and truncation for the verifier (repeatable)",
-    )
-    p.add_argument("--verifier-val", type=Path, default=None, help="its validation dataset")
     p.add_argument("--no-progress", action="store_true")
     return p
 
@@ -125,10 +114,10 @@ def _dataset_seed(root: Path) -> int | None:
 
 
 def write_model_card(path: Path, info: dict) -> None:
-    """A short model card: what was trained on what, with which command, how well, how long."""
+    """A short run summary (RUN.md): what was trained on what, with which command, how well, how long."""
     v = info["val"]
     lines = [
-        f"# grasp-detector model card: {info['model_id']}",
+        f"# grasp-detector training run: {info['model_id']}",
         "",
         "Faster R-CNN (torchvision), four classes (cylinder, parallelepiped, toroid + background),",
         f"backbone `{info['backbone']}`, trained from scratch (no pretrained weights).",
@@ -151,7 +140,7 @@ def write_model_card(path: Path, info: dict) -> None:
         "",
         "## Evaluation on fresh sim seeds",
         "See `python -m grasp_detector_train.evaluate --weights <this file> --n 200 --seed 1000 --json`;",
-        "the numbers measured for the shipped weights are in the service README.",
+        "the served weights' card is grasp_detector/weights/MODEL_CARD.md (grasp_detector_train.card).",
         "",
     ]
     path.write_text("\n".join(lines))
@@ -385,13 +374,10 @@ def finish(run: Run, epoch: int, val_metrics: dict) -> dict:
         "checkpoint_mb": (args.out / "final.pt").stat().st_size / 1e6,
         "val": val_metrics,
     }
-    write_model_card(args.out / "MODEL_CARD.md", card)
-    if args.export:
+    write_model_card(args.out / "RUN.md", card)
+    if args.export:  # the checkpoint only: the served card is made by grasp_detector_train.card
         args.export.parent.mkdir(parents=True, exist_ok=True)
         shutil.copyfile(args.out / "final.pt", args.export)
-        # the package's MODEL_CARD.md is written by hand (figures, evaluation, history): the
-        # generated card goes beside it, never over it
-        shutil.copyfile(args.out / "MODEL_CARD.md", args.export.parent / "MODEL_CARD.generated.md")
     summary = {k: card[k] for k in ("model_id", "epochs_run", "steps", "train_minutes", "val")}
     summary["checkpoint"] = str(args.export or args.out / "final.pt")
     return summary
@@ -417,32 +403,8 @@ def main(argv: list[str] | None = None) -> int:
         log.error("%s: stopping; last.pt holds the last finite state", err)
         return 1
     summary = finish(run, epoch, val_metrics)
-    if args.verifier_minutes > 0:
-        summary["verifier"] = train_verifier(args)
     print(json.dumps(summary))
     return 0
-
-
-def train_verifier(args: argparse.Namespace) -> dict:
-    """The second stage, in the same command: grasp_detector_train.verifier_train on its datasets."""
-    from grasp_detector_train import verifier_train
-
-    if not args.verifier_data or args.verifier_val is None:
-        raise SystemExit("--verifier-minutes needs --verifier-data DIR and --verifier-val DIR")
-    vargs = ["train", "--minutes", str(args.verifier_minutes), "--val", str(args.verifier_val)]
-    for d in args.verifier_data:
-        vargs += ["--data", str(d)]
-    vargs += ["--threads", str(args.threads), "--seed", str(args.seed)]
-    vargs += ["--out", str(args.out / "verifier.pt")]
-    vargs += [f for f, on in (("--no-progress", args.no_progress), ("--bf16", args.bf16)) if on]
-    try:
-        res = verifier_train.train(verifier_train.get_args_parser().parse_args(vargs))
-    except NonFiniteLoss as err:
-        raise SystemExit(f"verifier training stopped: {err} (the detector is saved)") from None
-    if args.export:
-        shutil.copyfile(args.out / "verifier.pt", args.export.parent / "verifier.pt")
-        res["path"] = str(args.export.parent / "verifier.pt")
-    return res
 
 
 if __name__ == "__main__":

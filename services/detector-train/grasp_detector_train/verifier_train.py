@@ -33,7 +33,6 @@ from grasp_detector.checkpoint import save_verifier
 from grasp_detector.verifier import (
     CONTEXT,
     CROP,
-    DEFAULT_VERIFIER,
     FX,
     LABELS,
     UNKNOWN,
@@ -354,7 +353,12 @@ def get_args_parser() -> argparse.ArgumentParser:
     p.add_argument("--lr", type=float, default=4e-3)
     p.add_argument("--threads", type=int, default=2)
     p.add_argument("--seed", type=int, default=0)
-    p.add_argument("--out", type=Path, default=DEFAULT_VERIFIER)
+    p.add_argument(
+        "--out",
+        type=Path,
+        default=Path("out/detector/verifier.pt"),
+        help="the checkpoint (never the served weights/ unless named; recipe replay --install)",
+    )
     p.add_argument(
         "--geometry",
         action="store_true",

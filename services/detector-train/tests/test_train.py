@@ -1,4 +1,4 @@
-"""One command trains both stages: the Faster R-CNN, then the crop verifier (smoke scale)."""
+"""The Faster R-CNN and the crop verifiers train by their own commands (smoke scale)."""
 
 import json
 import os
@@ -6,7 +6,8 @@ import os
 os.environ.setdefault("MUJOCO_GL", "egl")
 
 
-def test_train_command_makes_detector_and_verifier(tmp_path, capsys):
+def test_train_command_makes_a_detector_and_exports_only_it(tmp_path, capsys):
+    """--export copies the checkpoint alone: no verifier or card lands beside it."""
     from grasp_detector.detect import make_detector
     from grasp_detector_train.train import main
     from grasp_sim.dataset import make_detection
@@ -18,18 +19,14 @@ def test_train_command_makes_detector_and_verifier(tmp_path, capsys):
         [
             "--data", str(data), "--epochs", "1", "--batch-size", "4", "--threads", "1",
             "--out", str(tmp_path / "run"), "--export", str(export), "--no-progress",
-            "--verifier-minutes", "0.03", "--verifier-data", str(data),
-            "--verifier-val", str(data),
         ]
     )  # fmt: skip
     assert rc == 0
     summary = json.loads(capsys.readouterr().out.strip().splitlines()[-1])
-    assert summary["verifier"]["model_id"].startswith("verifier-")
-    assert export.is_file() and (export.parent / "verifier.pt").is_file()
-    assert (export.parent / "MODEL_CARD.generated.md").is_file()
-    assert not (export.parent / "MODEL_CARD.md").exists()  # the hand-written card is kept
-    det = make_detector("faster-rcnn", export, verifier=export.parent / "verifier.pt")
-    assert det.model_id == f"{summary['model_id']}+{summary['verifier']['model_id']}+flips"
+    assert sorted(p.name for p in export.parent.iterdir()) == ["detector.pt"]
+    assert (tmp_path / "run" / "RUN.md").is_file()
+    det = make_detector("faster-rcnn", export, verifier="none")
+    assert det.model_id == f"{summary['model_id']}+flips"
     import numpy as np
 
     assert isinstance(det.detect(np.zeros((224, 224, 3), np.uint8)), list)
@@ -63,12 +60,13 @@ def test_shadow_negatives_join_the_detectors_hard_negatives(tmp_path):
         np.testing.assert_allclose(h[len(u) :], np.array(r["shadow_boxes"]).reshape(-1, 4), 1e-5)
 
 
-def test_bf16_trains_both_stages_and_keeps_float32_weights(tmp_path, capsys):
+def test_bf16_trains_both_networks_and_keeps_float32_weights(tmp_path, capsys):
     """--bf16 autocasts the forward passes only: the saved weights are float32 and serve."""
     import numpy as np
     import torch
 
     from grasp_detector.checkpoint import load_checkpoint, load_verifier
+    from grasp_detector_train import verifier_train
     from grasp_detector_train.train import main
     from grasp_sim.dataset import make_detection
 
@@ -79,12 +77,13 @@ def test_bf16_trains_both_stages_and_keeps_float32_weights(tmp_path, capsys):
         [
             "--data", str(data), "--epochs", "1", "--batch-size", "4", "--threads", "1",
             "--out", str(run), "--no-progress", "--bf16",
-            "--verifier-minutes", "0.03", "--verifier-data", str(data),
-            "--verifier-val", str(data),
         ]
     )  # fmt: skip
     assert rc == 0
     json.loads(capsys.readouterr().out.strip().splitlines()[-1])
+    vargs = ["train", "--data", str(data), "--val", str(data), "--minutes", "0.03", "--bf16",
+             "--threads", "1", "--no-progress", "--out", str(run / "verifier.pt")]  # fmt: skip
+    assert verifier_train.main(vargs) == 0
     det = load_checkpoint(run / "final.pt")
     assert det.meta["args"]["bf16"] is True
     params = list(det.model.parameters())

@@ -118,7 +118,7 @@ class FasterRCNNDetector:
     def network_output(self, rgb: np.ndarray) -> dict[str, np.ndarray]:
         """The Faster R-CNN's raw boxes over its views, mapped back to the frame, unverified.
 
-        The caller holds the lock and inference mode (raw(), grasp_detector_train.mine).
+        The caller holds the lock and inference mode (raw(), raw_and_verified()).
         """
         from grasp_detector.presets import eval_preset
 
@@ -126,6 +126,21 @@ class FasterRCNNDetector:
         xs = [eval_preset(v, self.config.min_size) for v in views]
         outs = [{k: v.numpy() for k, v in o.items()} for o in self.model(xs)]
         return merge_flipped(outs, rgb.shape[1], rgb.shape[0]) if self.flips else outs[0]
+
+    def raw_and_verified(
+        self, rgb: np.ndarray, camera_height: float | None = None
+    ) -> tuple[dict[str, np.ndarray], dict[str, np.ndarray]]:
+        """(the Faster R-CNN alone after per-class NMS, the same boxes after the verifier).
+
+        One pass of the network serves both, under the lock: mining
+        (grasp_detector_train.mine) keeps a box either of them scored. Needs a verifier.
+        """
+        if self.verifier is None:
+            raise ValueError(f"{self.model_id} has no verifier to compare the network with")
+        with self._lock, self._torch.inference_mode():
+            out = self.network_output(rgb)
+            verified = self._rescore(rgb, out, self.verifier, camera_height=camera_height)
+            return class_nms(out), verified
 
     def raw(self, rgb: np.ndarray, camera_height: float | None = None) -> dict[str, np.ndarray]:
         """All of the model's detections (score >= its box_score_thresh) as numpy arrays."""

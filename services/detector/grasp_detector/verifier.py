@@ -204,13 +204,15 @@ def turn_geometry(g: np.ndarray, k: int = 1, mirror: bool = False) -> np.ndarray
     return g
 
 
-def dihedral_views(x: torch.Tensor, g: np.ndarray, n: int) -> tuple[torch.Tensor, torch.Tensor]:
+def dihedral_views(
+    x: torch.Tensor, g: np.ndarray | None, n: int
+) -> tuple[torch.Tensor, torch.Tensor | None]:
     """The first ``n`` (1, 2, 4, 8) dihedral views of crops ``x`` (N, 3, H, W), stacked.
 
     Views: quarter turns k = 0, 1, 2, 3 counter-clockwise, each as it is and mirrored left to
     right (order: k=0, k=0 mirrored, k=1, k=1 mirrored, ...); the box geometry ``g``
-    (N, GEOMETRY) turns with its crop (turn_geometry). The verifier trains on all eight
-    (augment), so each is a fair second look.
+    (N, GEOMETRY) turns with its crop (turn_geometry); None stays None. The verifier trains
+    on all eight (augment), so each is a fair second look.
     """
     if n not in (1, 2, 4, 8):
         raise ValueError(f"views must be 1, 2, 4 or 8, not {n}")
@@ -219,8 +221,9 @@ def dihedral_views(x: torch.Tensor, g: np.ndarray, n: int) -> tuple[torch.Tensor
         k, mirror = divmod(v, 2)
         xk = torch.rot90(x, k, (2, 3))
         xs.append(xk.flip(3) if mirror else xk)
-        gs.append(turn_geometry(g, k, bool(mirror)))
-    return torch.cat(xs), torch.from_numpy(np.concatenate(gs))
+        if g is not None:
+            gs.append(turn_geometry(g, k, bool(mirror)))
+    return torch.cat(xs), None if g is None else torch.from_numpy(np.concatenate(gs))
 
 
 @dataclass
@@ -242,13 +245,14 @@ class Verifier:
         """
         if len(boxes) == 0:
             return np.zeros((0, len(LABELS)), np.float32)
-        g = box_geometry(boxes, rgb.shape[1])
         side = self.min_side(rgb, camera_height)
         x = to_batch(
             crop_boxes(rgb, boxes, self.net.crop, self.context, side, self.net.box_channel)
         )
+        # only a --geometry checkpoint reads the box's place and size (none is served)
+        g = box_geometry(boxes, rgb.shape[1]) if self.net.geometry else None
         xs, gs = dihedral_views(x, g, self.views)
-        logits = self.net(xs, gs if self.net.geometry else None)
+        logits = self.net(xs, gs)
         return F.softmax(logits, dim=1).view(self.views, len(x), -1).mean(0).numpy()
 
     @property

@@ -211,8 +211,8 @@ def test_training_stops_at_a_non_finite_loss_before_the_step():
 @pytest.mark.parametrize("flip", [False, True])
 def test_the_geometry_turns_with_its_crop_as_if_the_frame_had_turned(k, flip):
     """augment()'s geometry equals box_geometry of the box the turned frame would have."""
-    from grasp_detector.presets import dihedral
     from grasp_detector.verifier import box_geometry
+    from grasp_detector_train.augment import dihedral
     from grasp_detector_train.verifier_train import augment
 
     img = np.zeros((224, 224, 3), np.uint8)
@@ -344,3 +344,20 @@ def test_the_box_channel_draws_the_box_into_its_crop_and_survives_the_augment(tm
     two = np.array([[100, 100, 112, 112], [90, 90, 130, 130.0]])  # both within the 56 px window
     small, large = v.probabilities(img, two, camera_height=0.3)
     assert not np.allclose(small, large)  # the same flat table, only the box differs
+
+
+def test_a_crop_only_verifier_never_computes_the_box_geometry(monkeypatch):
+    """The served verifiers read no geometry, so they must not pay for it on every call."""
+    import grasp_detector.verifier as v
+    from grasp_detector.checkpoint import load_verifier
+
+    ver = load_verifier(v.DEFAULT_VERIFIER)
+    assert not ver.net.geometry
+
+    def boom(*_a, **_k):
+        raise AssertionError("box_geometry computed for a crop-only verifier")
+
+    monkeypatch.setattr(v, "box_geometry", boom)
+    box = np.array([[100, 100, 130, 125]], np.float32)
+    probs = ver.probabilities(np.zeros((224, 224, 3), np.uint8), box, camera_height=0.35)
+    assert probs.shape == (1, 5)
