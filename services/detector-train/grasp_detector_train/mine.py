@@ -6,7 +6,7 @@ r"""Mine a detector pair's mistakes on sim datasets it was not trained on.
 Why: boxes drawn by rule (random boxes, ``shadow_boxes`` on bare cast shadows) did not teach
 the verifier what the detector actually takes for an object on the bare table: the
 ``--shadow-negatives`` pair still called 9 of 200 distractor images' gripper shadows and
-table patches objects (model card, fourth round), and mining its own training images found
+table patches objects (weights/CHANGELOG.md, fourth round), and mining its own training images found
 only 73 such boxes in 6,000 (it had learnt them). On fresh scenes it makes them.
 
 Each image of the datasets' train (and test) split gets ``false_boxes``: the boxes, after the

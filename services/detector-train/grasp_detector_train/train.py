@@ -170,7 +170,7 @@ def with_record_negatives(
     """Each image's hard negatives with the boxes of its records' ``fields`` added.
 
     ``shadow_boxes`` lie on bare shadows: a detector trained on the gripper's shadow lying on
-    objects took that shadow on the bare table for an object (model card, fourth round).
+    objects took that shadow on the bare table for an object (weights/CHANGELOG.md, fourth round).
     ``false_boxes`` are a pair's own false positives on scenes it had not seen
     (grasp_detector_train.mine). Like the unknown objects' boxes, one overlapping a real object adds
     nothing (model.DetectorRoIHeads).
@@ -344,7 +344,7 @@ def train_epochs(run: Run) -> tuple[int, dict]:
 
 
 def finish(run: Run, epoch: int, val_metrics: dict) -> dict:
-    """final.pt, the model card and --export; the summary main() prints."""
+    """final.pt, RUN.md and --export; the summary main() prints."""
     args, model = run.args, run.model
     minutes = (time.monotonic() - run.t0) / 60
     if not val_metrics:

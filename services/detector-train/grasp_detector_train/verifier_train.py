@@ -3,7 +3,7 @@ r"""Train the crop verifier (grasp_detector.verifier) on grasp_sim detection dat
     python -m grasp_detector_train.verifier_train train --data data/detection_s5 --minutes 2.5 \
         --val data/val_s4
 
-``python -m grasp_detector_train.train ... --verifier-minutes M`` runs this after the detector.
+The served verifiers' flags are in recipe.toml (``grasp_detector_train.recipe replay``).
 Training crops come from the sim's detection datasets: the known objects (jittered boxes,
 those the frame cuts more than ``TRUNCATION_TRAIN`` left out, since their class need not be
 visible), the unknown objects' boxes (``unknown_boxes``), badly placed boxes on objects,

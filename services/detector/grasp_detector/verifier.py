@@ -293,7 +293,7 @@ class VerifierEnsemble:
     alone left 9 / 22 or 4 / 24. Served since the ninth round (DEFAULT_VERIFIERS): two
     box-channel metric verifiers, 8 + 7 min, missed 2 whole objects of 7,311 and made 22
     false positives in 2,000 unknown-object images on four development seeds, where the
-    single verifier served before them missed 6 and made 26 (the model card).
+    single verifier served before them missed 6 and made 26 (weights/CHANGELOG.md).
     """
 
     members: tuple[Verifier, ...]
