@@ -32,7 +32,9 @@ def served():
 def test_checkpoint_is_small_and_documented(detector):
     assert DEFAULT_WEIGHTS.stat().st_size < 20e6
     meta = detector.meta
-    assert meta["args"]["command"].startswith("python -m grasp_detector_train.train")
+    # the served checkpoint was trained before training moved to grasp_detector_train
+    trainers = ("python -m grasp_detector.train ", "python -m grasp_detector_train.train ")
+    assert meta["args"]["command"].startswith(trainers)
     assert meta["epoch"] >= 1 and "val" in meta["metrics"]
     assert detector.model_id.startswith("faster-rcnn-compact-")
     assert detector.model_id in (WEIGHTS_DIR / "MODEL_CARD.md").read_text()
