@@ -6,7 +6,7 @@ r"""Mine a detector pair's mistakes on sim datasets it was not trained on.
 Why: boxes drawn by rule (random boxes, ``shadow_boxes`` on bare cast shadows) did not teach
 the verifier what the detector actually takes for an object on the bare table: the
 ``--shadow-negatives`` pair still called 9 of 200 distractor images' gripper shadows and
-table patches objects (model card, fourth round), and mining its own training images found
+table patches objects (weights/CHANGELOG.md, fourth round), and mining its own training images found
 only 73 such boxes in 6,000 (it had learnt them). On fresh scenes it makes them.
 
 Each image of the datasets' train (and test) split gets ``false_boxes``: the boxes, after the
@@ -41,7 +41,7 @@ from pathlib import Path
 import numpy as np
 from tqdm import tqdm
 
-from grasp_bus.messages import CameraModel
+from grasp_bus.messages import SCORE_THRESHOLD, CameraModel
 from grasp_detector.boxes import iou
 
 log = logging.getLogger("grasp-detector.mine")
@@ -49,7 +49,7 @@ log = logging.getLogger("grasp-detector.mine")
 MAX_IOU = 0.3  # a mined box overlaps every object less than this (as the verifier's background)
 MERGE_IOU = 0.6  # mined boxes of one image overlapping more than this are one box
 MISS_TRUNCATION = 0.75  # objects cut more than this need not be found (issue 15's bar)
-MISS_SCORE = 0.5  # the served score threshold (detect.DEFAULT_SCORE_THRESHOLD)
+MISS_SCORE = SCORE_THRESHOLD  # a miss is what the served threshold would miss
 
 
 def _object_boxes(record: dict, anns: list[dict]) -> np.ndarray:
@@ -111,14 +111,7 @@ class Miner:
 
     def outputs(self, rgb: np.ndarray, camera: CameraModel | None = None) -> tuple[dict, dict]:
         """(Faster R-CNN alone after per-class NMS, the pair) for one RGB frame."""
-        import torch
-
-        from grasp_detector.detect import class_nms
-
-        d = self.det
-        with d._lock, torch.inference_mode():
-            merged = d.network_output(rgb)
-            return class_nms(merged), d._rescore(rgb, merged, d.verifier, camera=camera)
+        return self.det.raw_and_verified(rgb, camera)
 
 
 def mine(root: Path, miner: Miner, min_score: float, progress: bool = True) -> dict:

@@ -3,7 +3,7 @@ r"""Train the crop verifier (grasp_detector.verifier) on grasp_sim detection dat
     python -m grasp_detector_train.verifier_train train --data data/detection_s5 --minutes 2.5 \
         --val data/val_s4
 
-``python -m grasp_detector_train.train ... --verifier-minutes M`` runs this after the detector.
+The served verifiers' flags are in recipe.toml (``grasp_detector_train.recipe replay``).
 Training crops come from the sim's detection datasets: the known objects (jittered boxes,
 those the frame cuts more than ``TRUNCATION_TRAIN`` left out, since their class need not be
 visible), the unknown objects' boxes (``unknown_boxes``), badly placed boxes on objects,
@@ -34,7 +34,6 @@ from grasp_detector.checkpoint import save_verifier
 from grasp_detector.verifier import (
     CONTEXT,
     CROP,
-    DEFAULT_VERIFIER,
     LABELS,
     UNKNOWN,
     WIDTHS,
@@ -356,7 +355,12 @@ def get_args_parser() -> argparse.ArgumentParser:
     p.add_argument("--lr", type=float, default=4e-3)
     p.add_argument("--threads", type=int, default=2)
     p.add_argument("--seed", type=int, default=0)
-    p.add_argument("--out", type=Path, default=DEFAULT_VERIFIER)
+    p.add_argument(
+        "--out",
+        type=Path,
+        default=Path("out/detector/verifier.pt"),
+        help="the checkpoint (never the served weights/ unless named; recipe replay --install)",
+    )
     p.add_argument(
         "--geometry",
         action="store_true",

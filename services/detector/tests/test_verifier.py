@@ -211,8 +211,8 @@ def test_training_stops_at_a_non_finite_loss_before_the_step():
 @pytest.mark.parametrize("flip", [False, True])
 def test_the_geometry_turns_with_its_crop_as_if_the_frame_had_turned(k, flip):
     """augment()'s geometry equals box_geometry of the box the turned frame would have."""
-    from grasp_detector.presets import dihedral
     from grasp_detector.verifier import box_geometry
+    from grasp_detector_train.augment import dihedral
     from grasp_detector_train.verifier_train import augment
 
     img = np.zeros((224, 224, 3), np.uint8)
@@ -393,3 +393,20 @@ def _camera(z: float, fx: float = 200.0):
         fx=fx, fy=fx, cx=112, cy=112, width=224, height=224, position=[0.3, 0, z],
         rotation=[1, 0, 0, 0, 1, 0, 0, 0, 1],
     )  # fmt: skip
+
+
+def test_a_crop_only_verifier_never_computes_the_box_geometry(monkeypatch):
+    """The served verifiers read no geometry, so they must not pay for it on every call."""
+    import grasp_detector.verifier as v
+    from grasp_detector.checkpoint import load_verifier
+
+    ver = load_verifier(v.DEFAULT_VERIFIER)
+    assert not ver.net.geometry
+
+    def boom(*_a, **_k):
+        raise AssertionError("box_geometry computed for a crop-only verifier")
+
+    monkeypatch.setattr(v, "box_geometry", boom)
+    box = np.array([[100, 100, 130, 125]], np.float32)
+    probs = ver.probabilities(np.zeros((224, 224, 3), np.uint8), box, camera=_camera(0.35))
+    assert probs.shape == (1, 5)
