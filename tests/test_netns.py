@@ -2,7 +2,7 @@
 
 The router runs in the root namespace and listens on loopback and on the root end of a veth
 pair; one service (the detector, then the sim) runs inside a namespace and reaches the
-router only over that link (grasp_operator.netns). The link is cut mid-pick as a pulled
+router only over that link (grasp_operator.bench.netns). The link is cut mid-pick as a pulled
 cable would be (``ip link set <end> down``: no RST, no FIN), for CUT_S seconds, then
 restored. The pick must fail within 10 s naming the service behind the link, the arm must
 stay still, and the service must rejoin by itself so that the next pick succeeds.
@@ -33,7 +33,7 @@ from grasp_bus.messages import (
     StateRequest,
     decode,
 )
-from grasp_operator.netns import NetnsLink, available
+from grasp_operator.bench.netns import NetnsLink, available
 from grasp_ops.testing import Proc, free_port, start_service, wait_port
 from grasp_runtime.client import call_retry, wait_alive
 from grasp_runtime.config import make_config

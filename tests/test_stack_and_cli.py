@@ -38,11 +38,19 @@ def _grasp(*args, endpoint, timeout=60):
     )
 
 
-def test_cli_without_router_exits_3_with_a_message():
+def test_cli_without_router_answers_within_3_s_naming_the_endpoint_and_what_to_start():
+    """First contact: nothing listens on the port; the default answer comes within 3 s."""
     endpoint = f"tcp/127.0.0.1:{free_port()}"
-    r = _grasp("--timeout", "1", "status", endpoint=endpoint)
-    assert r.returncode == 3
-    assert "cannot reach the zenoh router" in r.stderr
+    t0 = time.monotonic()
+    r = _grasp("status", endpoint=endpoint)
+    took = time.monotonic() - t0
+    assert r.returncode == 3, r.stderr
+    assert took < 3.0, f"took {took:.2f} s"
+    assert "cannot reach the zenoh router" in r.stderr and endpoint in r.stderr
+    assert "grasp-stack" in r.stderr and "docker compose up" in r.stderr
+    assert "orchestrator.rs" not in r.stderr and "Unable to connect" not in r.stderr
+    v = _grasp("-v", "status", endpoint=endpoint)  # zenoh's own text, for those who ask
+    assert v.returncode == 3 and "Unable to connect" in v.stderr and endpoint in v.stderr
 
 
 def test_cli_usage_error_exits_2():

@@ -3,16 +3,21 @@
 ``retrain`` then fine-tunes the served angle network on it and hot-reloads the angle service
 when the result is no worse than the served model on the same held-out crops.
 
-Each sample is a fresh seeded scene seen from the observation pose: the detector's box of the
-parallelepiped is cropped by grasp_robotics.crops (exactly as the planner crops it for the angle
-service) and labelled with the true angle from the sim (grasp/sim/v3/truth). The folder has
-the layout of ``python -m grasp_sim.dataset angle`` (rgb/, binary/, labels.json), so the same
-training command reads either.
+Each sample is a fresh seeded scene seen from the observation pose: the frame and the
+detector's box of the parallelepiped go to the angle service, which cuts the crop itself
+(``want_crop``), and the crop it returns is stored (with its binarised form), so the dataset
+holds exactly what the network read; the label is the true angle from the sim
+(grasp/sim/v3/truth). The folder has the layout of ``python -m grasp_sim.dataset angle``
+(rgb/, binary/, labels.json), so the same training command reads either.
+
+The library functions take typed options (AcquireOptions, RetrainOptions): the CLI and the
+console are two front ends over them. The new weights travel to the angle service as bytes
+(ReloadRequest.checkpoint), so retraining works wherever each runs (no shared disk).
 """
 
 from __future__ import annotations
 
-import argparse
+import hashlib
 import json
 import math
 import os
@@ -21,6 +26,7 @@ import sys
 import threading
 import time
 from collections.abc import Callable
+from dataclasses import dataclass, field
 from pathlib import Path
 
 import cv2
@@ -30,6 +36,10 @@ import zenoh
 from grasp_bus import keys
 from grasp_bus.errors import BusError, ErrorCode
 from grasp_bus.messages import (
+    INPUTS,
+    SCORE_THRESHOLD,
+    AngleReply,
+    AngleRequest,
     CaptureRequest,
     DetectReply,
     DetectRequest,
@@ -42,7 +52,7 @@ from grasp_bus.messages import (
     WeightsReply,
     WeightsRequest,
 )
-from grasp_robotics.crops import binarize, image_angle_deg, square_crop
+from grasp_robotics.crops import binarize, image_angle_deg
 from grasp_robotics.images import image_to_array
 from grasp_runtime.client import alive_instances, call, call_retry
 
@@ -53,13 +63,86 @@ from grasp_runtime.client import alive_instances, call, call_retry
 FINE_TUNE_LR = 1e-4
 
 
+@dataclass
+class AcquireOptions:
+    """What ``acquire`` collects: ``n`` crops from scene seeds ``seed``, ``seed + 1``, ...
+
+    The last ``test`` crops are held out (split "test"); ``out`` is the dataset folder.
+    """
+
+    n: int
+    test: int = 0
+    seed: int = 50_000
+    out: str = "out/acquired"
+    progress_bar: bool = False
+    timeout: float = 10.0
+
+    def __post_init__(self) -> None:
+        if self.n < 1:
+            raise ValueError(f"acquire: n must be at least 1, got {self.n}")
+        if not 0 <= self.test <= self.n:
+            raise ValueError(f"acquire: test must lie in [0, n={self.n}], got {self.test}")
+        if self.timeout <= 0:
+            raise ValueError(f"acquire: timeout must be positive, got {self.timeout}")
+
+
+@dataclass
+class RetrainOptions:
+    """How ``retrain`` fine-tunes (or trains from scratch) and when it accepts the result.
+
+    ``data``: acquired dataset folders (train and held-out crops); ``mix``: further datasets
+    whose train split is added; ``accept_mae``: an extra cap in degrees on the held-out MAE.
+    """
+
+    data: list[str]
+    mix: list[str] = field(default_factory=list)
+    input: str = "rgb"
+    epochs: int = 30
+    lr: float = FINE_TUNE_LR
+    from_scratch: bool = False
+    max_minutes: float | None = None
+    out: str = "out/angle-retrained"
+    accept_mae: float | None = None
+    timeout: float = 10.0
+
+    def __post_init__(self) -> None:
+        if not self.data:
+            raise ValueError("retrain: data needs at least one acquired dataset folder")
+        if self.input not in INPUTS:
+            raise ValueError(f"retrain: input {self.input!r} not one of {', '.join(INPUTS)}")
+        if self.epochs < 1:
+            raise ValueError(f"retrain: epochs must be at least 1, got {self.epochs}")
+        if not self.lr > 0:
+            raise ValueError(f"retrain: lr must be positive, got {self.lr}")
+        if self.timeout <= 0:
+            raise ValueError(f"retrain: timeout must be positive, got {self.timeout}")
+
+
+def _served_crop(
+    session: zenoh.Session, frame: Frame, box: list[float], timeout: float
+) -> np.ndarray:
+    """The crop grasp-angle cuts from ``frame`` for ``box``: exactly what its network reads."""
+    rep = call_retry(
+        session,
+        keys.ANGLE_ESTIMATE,
+        AngleRequest(image=frame.image, box=box, want_crop=True),
+        AngleReply,
+        timeout=timeout,
+    )
+    if rep.crop is None:
+        raise BusError(
+            ErrorCode.FAILED, f"grasp-angle ({rep.model}) returned no crop for want_crop"
+        )
+    return image_to_array(rep.crop)
+
+
 def _save_crop(
-    out: Path, i: int, frame: Frame, box: list[float], yaw: float, seed: int, test: bool
-) -> dict:
+    out: Path, i: int, frame: Frame, crop: np.ndarray, box: list[float], yaw: float, seed: int,
+    test: bool,
+) -> dict:  # fmt: skip
     """Write crop ``i`` (rgb and binary) and return its label row, angle from ground truth."""
     rot = np.asarray(frame.camera.rotation).reshape(3, 3)
     angle = image_angle_deg(np.array([math.cos(yaw), math.sin(yaw), 0.0]), rot)
-    crop = square_crop(image_to_array(frame.image), box)
     name = f"{i:05d}.png"
     cv2.imwrite(str(out / "rgb" / name), cv2.cvtColor(crop, cv2.COLOR_RGB2BGR))
     cv2.imwrite(str(out / "binary" / name), binarize(crop))
@@ -74,7 +157,7 @@ def _save_crop(
 
 def acquire(
     session: zenoh.Session,
-    args: argparse.Namespace,
+    args: AcquireOptions,
     on_progress: Callable[[int, int], None] | None = None,
 ) -> dict:
     """Collect ``args.n`` detector crops of the parallelepiped with true angles.
@@ -89,7 +172,7 @@ def acquire(
     rows, missed, scenes = [], 0, 0
     model = ""
     t0 = time.monotonic()
-    bar = tqdm(total=args.n, desc="acquire", unit="crop", disable=args.no_progress)
+    bar = tqdm(total=args.n, desc="acquire", unit="crop", disable=not args.progress_bar)
     while len(rows) < args.n:
         if scenes >= 3 * args.n + 20:
             raise BusError(
@@ -111,15 +194,18 @@ def acquire(
             timeout=args.timeout,
         )
         model = det.model
-        boxes = [d for d in det.detections if d.label == "parallelepiped" and d.score >= 0.5]
+        boxes = [
+            d for d in det.detections if d.label == "parallelepiped" and d.score >= SCORE_THRESHOLD
+        ]
         if not boxes:
             missed += 1
             continue
         box = max(boxes, key=lambda d: d.score).box
         truth = call_retry(session, keys.SIM_TRUTH, None, TruthReply, timeout=args.timeout)
         obj = next(o for o in truth.objects if o.name == "parallelepiped")
+        crop = _served_crop(session, frame, box, args.timeout)
         i = len(rows)
-        rows.append(_save_crop(out, i, frame, box, obj.yaw, seed, i >= args.n - args.test))
+        rows.append(_save_crop(out, i, frame, crop, box, obj.yaw, seed, i >= args.n - args.test))
         bar.update(1)
         if on_progress:
             on_progress(len(rows), args.n)
@@ -168,7 +254,7 @@ def served_weights(session: zenoh.Session, kind: str, path: Path, timeout: float
     return rep.model
 
 
-def _train_command(args: argparse.Namespace, run: Path, weights: Path, served: Path) -> list[str]:
+def _train_command(args: RetrainOptions, run: Path, weights: Path, served: Path) -> list[str]:
     """The grasp_angle.train command line: fine-tune (or from scratch), scored on acquired crops.
 
     The validation crops are the acquired test crops only, and the served model is scored on
@@ -190,7 +276,7 @@ def _train_command(args: argparse.Namespace, run: Path, weights: Path, served: P
 
 def retrain(
     session: zenoh.Session,
-    args: argparse.Namespace,
+    args: RetrainOptions,
     on_progress: Callable[[int, int], None] | None = None,
 ) -> dict:
     """Fine-tune the served angle network on acquired crops; hot-reload it if it is no worse.
@@ -229,19 +315,12 @@ def retrain(
             f"not reloaded: the retrained model's validation MAE is {figures}{why}; "
             f"still serving {served_id} (new weights kept at {weights})",
         )
-    # every replica serves the new weights, not just the one a plain call would reach
-    insts = [keys.instance_of(k) for k in alive_instances(session, "angle", timeout=2.0)]
-    if not insts:
-        raise BusError(ErrorCode.NO_REPLY, "no grasp-angle is on the bus to reload")
-    req = ReloadRequest(path=str(weights), input=args.input)
-    reloaded = {
-        i: call(session, keys.instance_key("angle", i, "reload"), req, ReloadReply, args.timeout)
-        for i in insts
-    }
+    reloaded = reload_everywhere(session, weights, args.input, args.timeout)
     rep = next(iter(reloaded.values()))
     return {
         "instances": {i: r.model for i, r in reloaded.items()},
         "weights": str(weights),
+        "sha256": rep.sha256,
         "train_seconds": round(time.monotonic() - t0, 1),
         "mode": "from scratch" if args.from_scratch else "fine-tuned",
         "val_mae_deg": mae,
@@ -253,3 +332,32 @@ def retrain(
         "previous": rep.previous,
         "input": rep.input,
     }
+
+
+def reload_everywhere(
+    session: zenoh.Session, weights: Path, kind: str, timeout: float
+) -> dict[str, ReloadReply]:
+    """Send the checkpoint's bytes to every live grasp-angle replica; check each one's hash.
+
+    The bytes travel in the request (no shared disk), and each replica answers with the
+    SHA-256 of what it now serves, which must be this file's.
+    """
+    data = weights.read_bytes()
+    local = hashlib.sha256(data).hexdigest()
+    # every replica serves the new weights, not just the one a plain call would reach
+    insts = [keys.instance_of(k) for k in alive_instances(session, "angle", timeout=2.0)]
+    if not insts:
+        raise BusError(ErrorCode.NO_REPLY, "no grasp-angle is on the bus to reload")
+    req = ReloadRequest(checkpoint=data, input=kind)
+    req.validate()  # an oversized checkpoint is refused here, with its size, not by the router
+    out = {}
+    for i in insts:
+        rep = call(session, keys.instance_key("angle", i, "reload"), req, ReloadReply, timeout)
+        if rep.sha256 != local:
+            raise BusError(
+                ErrorCode.FAILED,
+                f"grasp-angle {i} reports serving sha256 {rep.sha256 or '(none)'}, "
+                f"but {weights} has {local}",
+            )
+        out[i] = rep
+    return out

@@ -204,7 +204,6 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
         help=f"a host name or IP the router is reached by (default {', '.join(security.DEFAULT_HOSTS)})",
     )
     p.add_argument("--days", type=int, default=365, help="validity in days (default 365)")
-    p.set_defaults(fn=cmd_certs)
 
 
 def cmd_certs(args: argparse.Namespace) -> dict:

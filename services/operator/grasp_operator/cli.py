@@ -1,7 +1,12 @@
 """The ``grasp`` CLI: talks to whichever stack is running (local processes or compose).
 
 Exit codes: 0 success, 1 the request failed (error reply, the action did not succeed, or
-``status`` finds no live service), 2 bad usage, 3 the bus did not answer (timeout, zero replies: is the stack up?).
+``status`` finds no live service), 2 bad usage, 3 the bus did not answer (no router within
+the connect timeout, 2 s by default; a timeout; zero replies: is the stack up?).
+
+A thin front end: each command is a row of COMMANDS (its handler, whether it needs a
+session, how its result is printed); the work is in the library modules, which take typed
+options (grasp_operator.acquire.AcquireOptions, RetrainOptions), as the console does.
 """
 
 from __future__ import annotations
@@ -12,6 +17,8 @@ import os
 import sys
 import threading
 import time
+from collections.abc import Callable
+from dataclasses import dataclass
 
 import zenoh
 
@@ -26,22 +33,24 @@ from grasp_bus.messages import (
     GraspResult,
     ResetRequest,
     SceneReply,
-    frame_camera_height,
 )
-from grasp_operator.acquire import FINE_TUNE_LR
-from grasp_operator.certs import add_parser as add_certs_parser
-from grasp_operator.console.server import add_parser as add_console_parser
+from grasp_operator import bench, certs, record, replay, report, view
+from grasp_operator.acquire import (
+    FINE_TUNE_LR,
+    AcquireOptions,
+    RetrainOptions,
+    acquire,
+    retrain,
+)
+from grasp_operator.console import server as console
 from grasp_operator.look import look
-from grasp_operator.record import add_parser as add_record_parser
-from grasp_operator.replay import add_parser as add_replay_parser
-from grasp_operator.report import add_parser as add_report_parser
 from grasp_operator.results import result_dict
 from grasp_operator.status import StatusFailed, UsageError, cmd_status, print_status
-from grasp_operator.view import add_parser as add_view_parser
 from grasp_robotics.images import image_to_array
 from grasp_runtime import security
 from grasp_runtime.client import call_retry
 from grasp_runtime.config import add_zenoh_args, config_from_args
+from grasp_runtime.connect import FIRST_CONTACT_S, Unreachable, open_session
 from grasp_runtime.presence import declare_client_token
 
 EXIT_OK, EXIT_FAILED, EXIT_USAGE, EXIT_NO_BUS = 0, 1, 2, 3
@@ -73,9 +82,7 @@ def cmd_snapshot(session: zenoh.Session, args: argparse.Namespace) -> dict:
     rgb = image_to_array(frame.image)
     dets, angle, notes = [], None, []
     try:
-        dets, angle, notes = look(
-            session, frame.image, timeout=args.timeout, camera_height=frame_camera_height(frame)
-        )
+        dets, angle, notes = look(session, frame, timeout=args.timeout)
     except BusError as err:  # the frame alone is still worth saving
         notes.append(f"no detections: {err.message}")
     img = annotate(rgb, dets, angle) if not args.raw else rgb
@@ -128,61 +135,39 @@ class PickFailed(Exception):
         self.result = result
 
 
-def cmd_acquire(session: zenoh.Session, args: argparse.Namespace) -> dict:
-    """The paper's Acquisition (see grasp_operator.acquire)."""
-    from grasp_operator.acquire import acquire
-
-    return acquire(session, args)
-
-
-def cmd_retrain(session: zenoh.Session, args: argparse.Namespace) -> dict:
-    """Retrain the angle network on acquired crops and hot-reload it."""
-    from grasp_operator.acquire import retrain
-
-    return retrain(session, args)
+def _typed(cls: type, **values: object) -> object:
+    """Typed options from the flags; a value they refuse is a usage error (exit 2)."""
+    try:
+        return cls(**values)
+    except ValueError as err:
+        raise UsageError(str(err)) from None
 
 
-def cmd_bench(args: argparse.Namespace) -> dict:
-    """Seeded picks (grasp_operator.bench) or the fault matrix (grasp_operator.faults)."""
-    if args.what == "faults":
-        from grasp_operator.faults import bench_faults
-
-        return bench_faults(args)
-    from grasp_operator.bench import bench_pick
-
-    return bench_pick(args)
-
-
-def add_fault_args(f: argparse._ArgumentGroup) -> None:
-    """The flags of ``grasp bench faults`` (see grasp_operator.faults)."""
-    f.add_argument("--at", type=float, default=2.5, help="seconds into the pick to inject")
-    f.add_argument(
-        "--strike",
-        choices=["stage", "time"],
-        default="stage",
-        help="stage: the detector and angle as the second look begins; time: all at --at",
+def _acquire_options(args: argparse.Namespace) -> AcquireOptions:
+    return _typed(
+        AcquireOptions,
+        n=args.n,
+        test=args.test,
+        seed=args.seed,
+        out=args.out,
+        progress_bar=not args.no_progress,
+        timeout=args.timeout,
     )
-    f.add_argument("--resume-after", type=float, default=20.0, help="SIGCONT after S s")
-    f.add_argument("--targets", default=None, help="comma-separated (default: all five)")
-    f.add_argument("--signals", default=None, help="KILL,STOP (default: both)")
-    f.add_argument("--detector", choices=["faster-rcnn", "classic"], default="faster-rcnn")
-    f.add_argument(
-        "--hung-after",
-        type=float,
-        default=30.0,
-        help="the bench stack's hung timeout (longer than --resume-after, so resumes happen)",
-    )
-    f.add_argument(
-        "--replica-picks",
-        type=int,
-        default=10,
-        help="picks with one of two detector replicas frozen (0: skip)",
-    )
-    f.add_argument(
-        "--netns",
-        action=argparse.BooleanOptionalAction,
-        default=True,
-        help="also the detector and the sim behind a cut veth link (needs root)",
+
+
+def _retrain_options(args: argparse.Namespace) -> RetrainOptions:
+    return _typed(
+        RetrainOptions,
+        data=args.data,
+        mix=args.mix,
+        input=args.input,
+        epochs=args.epochs,
+        lr=args.lr,
+        from_scratch=args.from_scratch,
+        max_minutes=args.max_minutes,
+        out=args.out,
+        accept_mae=args.accept_mae,
+        timeout=args.timeout,
     )
 
 
@@ -196,7 +181,6 @@ def _add_acquisition_parsers(sub: argparse._SubParsersAction) -> None:
     a.add_argument("--seed", type=int, default=50_000, help="first scene seed")
     a.add_argument("--out", default="out/acquired", help="dataset folder (default %(default)s)")
     a.add_argument("--no-progress", action="store_true")
-    a.set_defaults(fn=cmd_acquire)
     t = sub.add_parser(
         "retrain-angle",
         help="fine-tune the served angle network on acquired data; hot-reload it if no worse",
@@ -230,7 +214,6 @@ def _add_acquisition_parsers(sub: argparse._SubParsersAction) -> None:
         help="also require the validation MAE to be at most this many degrees "
         "(it must always be no worse than the served model's on the same crops)",
     )
-    t.set_defaults(fn=cmd_retrain)
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -238,6 +221,9 @@ def build_parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(prog="grasp", description="zgrasp operator CLI")
     p.add_argument("--json", action="store_true", help="print results as one JSON object")
     p.add_argument("--timeout", type=float, default=10.0, help="seconds to wait for each reply")
+    p.add_argument(
+        "-v", "--verbose", action="store_true", help="also print zenoh's own text on failures"
+    )
     add_zenoh_args(p)
     sub = p.add_subparsers(dest="cmd", required=True)
     st = sub.add_parser(
@@ -251,16 +237,13 @@ def build_parser() -> argparse.ArgumentParser:
     st.add_argument(
         "--health-timeout", type=float, default=2.0, help="seconds for each health answer"
     )
-    st.set_defaults(fn=cmd_status)
     r = sub.add_parser("reset", help="new scene from a seed")
     r.add_argument("--seed", type=int, required=True)
     r.add_argument("--gripper", choices=GRIPPER_NAMES, default=None)
     r.add_argument("--distractors", type=int, default=0)
-    r.set_defaults(fn=cmd_reset)
     s = sub.add_parser("snapshot", help="save the current camera frame as a PNG")
     s.add_argument("out", help="output PNG path")
     s.add_argument("--raw", action="store_true", help="the frame only, nothing drawn")
-    s.set_defaults(fn=cmd_snapshot)
     k = sub.add_parser("pick", help="pick up the named object")
     k.add_argument("object", choices=OBJECT_NAMES)
     k.add_argument(
@@ -272,22 +255,9 @@ def build_parser() -> argparse.ArgumentParser:
     k.add_argument("--no-place", action="store_true", help="keep holding the object afterwards")
     k.add_argument("--no-refine", action="store_true", help="skip the second look from above")
     k.add_argument("--pick-timeout", type=float, default=120.0, help="seconds for the whole pick")
-    k.set_defaults(fn=cmd_pick)
     _add_acquisition_parsers(sub)
-    b = sub.add_parser("bench", help="benchmarks against the stack (starts one if none runs)")
-    b.add_argument("what", choices=["pick", "faults"])
-    b.add_argument("--episodes-per-case", type=int, default=5)
-    b.add_argument("--seed", type=int, default=1000, help="held-out scene seeds start here")
-    b.add_argument("--pick-timeout", type=float, default=120.0)
-    b.add_argument("--no-progress", action="store_true")
-    add_fault_args(b.add_argument_group("faults (grasp bench faults)"))
-    b.set_defaults(fn=cmd_bench)
-    add_certs_parser(sub)
-    add_console_parser(sub)
-    add_record_parser(sub)
-    add_replay_parser(sub)
-    add_view_parser(sub)
-    add_report_parser(sub)
+    for module in (bench, certs, console, record, replay, view, report):
+        module.add_parser(sub)
     for sp in sub.choices.values():  # `grasp pick toroid --json` works as well as `grasp --json`
         sp.add_argument(
             "--json", action="store_true", default=argparse.SUPPRESS, help="print JSON only"
@@ -325,75 +295,116 @@ def main(argv: list[str] | None = None) -> int:
 def _open(args: argparse.Namespace) -> zenoh.Session | None:
     """The CLI's session, or None after saying why the router cannot be reached."""
     try:
-        return zenoh.open(config_from_args(args))
-    except zenoh.ZError as err:
+        return open_session(config_from_args(args), args.connect_timeout)
+    except Unreachable as err:
         hint = ""
         if security.secure_dir(args.secure):
             hint = (
                 f" (secure mode as {args.identity or 'operator'}: is the router in secure "
                 "mode, and are its certificates and passwords from the same `grasp certs` run?)"
             )
-        print(f"grasp: cannot reach the zenoh router: {err}{hint}", file=sys.stderr)
+        print(f"grasp: cannot reach the zenoh router: {err.explain(args.verbose)}{hint}",
+              file=sys.stderr)  # fmt: skip
         return None
 
 
-def _main(argv: list[str] | None) -> int:
-    args = build_parser().parse_args(argv)
-    if args.connect_timeout is None:
-        args.connect_timeout = args.timeout
-    t0 = time.monotonic()
-    session = None
-    if args.cmd not in (
-        "bench",
-        "certs",
-        "report",
-    ):  # bench manages its own session (and maybe a stack)
-        session = _open(args)
-        if session is None:
-            return EXIT_NO_BUS
-    try:
-        result = args.fn(args) if session is None else args.fn(session, args)
-    except UsageError as err:
+def _print_fields(result: dict) -> None:
+    for k, v in result.items():
+        print(f"{k}: {v}")
+
+
+def _print_pick(result: dict) -> None:  # the stages were printed as they came
+    print(
+        f"picked the {result['object']} with the {result['gripper']}-finger gripper "
+        f"in {result['cycle_s']:.2f} s"
+    )
+
+
+@dataclass(frozen=True)
+class Command:
+    """How the CLI runs one subcommand: its handler, with a session or without, and printer.
+
+    Without a session the handler manages its own (bench may start a stack) or needs none.
+    ``options`` turns the flags into a library function's typed options before the bus is
+    touched (a bad value is a usage error at once); ``run`` then gets them instead of the
+    flags.
+    """
+
+    run: Callable[..., dict]
+    session: bool = True
+    show: Callable[[dict], None] = _print_fields
+    options: Callable[[argparse.Namespace], object] | None = None
+
+
+COMMANDS: dict[str, Command] = {
+    "status": Command(cmd_status, show=print_status),
+    "reset": Command(cmd_reset),
+    "snapshot": Command(cmd_snapshot),
+    "pick": Command(cmd_pick, show=_print_pick),
+    "acquire": Command(acquire, options=_acquire_options),
+    "retrain-angle": Command(retrain, options=_retrain_options),
+    "bench": Command(bench.cmd_bench, session=False),
+    "certs": Command(certs.cmd_certs, session=False),
+    "console": Command(console.serve),
+    "record": Command(record.record),
+    "replay": Command(replay.replay),
+    "view": Command(view.view),
+    "report": Command(report.report, session=False),
+}
+
+
+def _failed(args: argparse.Namespace, err: Exception) -> int:
+    """Print a failed command's answer (JSON and/or words); its exit code."""
+    if isinstance(err, UsageError):
         print(f"grasp {args.cmd}: {err}", file=sys.stderr)
         return EXIT_USAGE
-    except StatusFailed as err:
+    if isinstance(err, StatusFailed):
         if args.json:
             print(json.dumps({**err.result, "ok": False}))
         else:
             print_status(err.result)
         print(f"grasp status: {err}", file=sys.stderr)
         return EXIT_FAILED
-    except PickFailed as err:
+    if isinstance(err, PickFailed):
         if args.json:
             print(json.dumps({"ok": False, **err.result}))
-        print(
-            f"grasp pick: {err} [{err.result['error']['code'] if err.result['error'] else 'failed'}]",
-            file=sys.stderr,
-        )
+        code = err.result["error"]["code"] if err.result["error"] else "failed"
+        print(f"grasp pick: {err} [{code}]", file=sys.stderr)
         return EXIT_FAILED
-    except BusError as err:
-        if args.json:
-            print(
-                json.dumps({"ok": False, "error": {"code": str(err.code), "message": err.message}})
-            )
-        print(f"grasp {args.cmd}: {err.message} [{err.code}]", file=sys.stderr)
-        return _exit_code(err)
+    assert isinstance(err, BusError)
+    if args.json:
+        print(json.dumps({"ok": False, "error": {"code": str(err.code), "message": err.message}}))
+    print(f"grasp {args.cmd}: {err.message} [{err.code}]", file=sys.stderr)
+    return _exit_code(err)
+
+
+def _main(argv: list[str] | None) -> int:
+    args = build_parser().parse_args(argv)
+    if args.connect_timeout is None:
+        args.connect_timeout = FIRST_CONTACT_S
+    command = COMMANDS[args.cmd]
+    t0 = time.monotonic()
+    try:
+        opts = command.options(args) if command.options else args
+    except UsageError as err:
+        return _failed(args, err)
+    session = None
+    if command.session:
+        session = _open(args)
+        if session is None:
+            return EXIT_NO_BUS
+    try:
+        result = command.run(session, opts) if command.session else command.run(opts)
+    except (UsageError, StatusFailed, PickFailed, BusError) as err:
+        return _failed(args, err)
     finally:
         if session is not None:
             _close(session)
     result["elapsed_s"] = round(time.monotonic() - t0, 3)
     if args.json:
         print(json.dumps({"ok": True, **result}))
-    elif args.cmd == "status":
-        print_status(result)
-    elif args.cmd != "pick":  # pick printed its stages already
-        for k, v in result.items():
-            print(f"{k}: {v}")
     else:
-        print(
-            f"picked the {result['object']} with the {result['gripper']}-finger gripper "
-            f"in {result['cycle_s']:.2f} s"
-        )
+        command.show(result)
     return EXIT_OK
 
 

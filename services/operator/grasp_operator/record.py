@@ -351,4 +351,3 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
     g = r.add_mutually_exclusive_group()
     g.add_argument("--seconds", type=float, default=None, help="stop after S seconds")
     g.add_argument("--until-stop", action="store_true", help="until Ctrl-C (the default)")
-    r.set_defaults(fn=record)

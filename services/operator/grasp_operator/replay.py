@@ -201,4 +201,3 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
     g.add_argument("--fast", action="store_true", help="as fast as possible")
     g.add_argument("--compare", action="store_true", help="the current detector vs the recording")
     r.add_argument("--topic", action="append", help=f"keys to publish (default {keys.SIM_FRAME})")
-    r.set_defaults(fn=replay)

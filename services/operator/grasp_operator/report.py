@@ -329,4 +329,3 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
             metavar="TEXT",
             help=f"the command that printed --{name}-json, for the table (default: the file)",
         )
-    r.set_defaults(fn=report)

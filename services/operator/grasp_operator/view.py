@@ -70,4 +70,3 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
     v.add_argument("--port", type=int, default=8765)
     v.add_argument("--host", default="127.0.0.1", help="address to bind (default 127.0.0.1)")
     v.add_argument("--seconds", type=float, default=None, help="stop after S seconds")
-    v.set_defaults(fn=view)

@@ -1,8 +1,13 @@
+import argparse
+
 import numpy as np
 import pytest
 
+from grasp_bus.errors import BusError, ErrorCode
 from grasp_bus.messages import Detection
-from grasp_operator.cli import build_parser
+from grasp_operator.acquire import FINE_TUNE_LR, AcquireOptions, RetrainOptions
+from grasp_operator.cli import COMMANDS, build_parser, main
+from grasp_operator.console.bridge import _options
 from grasp_operator.draw import annotate
 
 
@@ -33,3 +38,31 @@ def test_json_flag_before_or_after_the_command():
     assert p.parse_args(["--json", "status"]).json is True
     assert p.parse_args(["bench", "pick", "--json"]).json is True
     assert p.parse_args(["pick", "toroid"]).json is False
+
+
+def test_every_subcommand_has_one_row_in_the_command_table():
+    p = build_parser()
+    sub = next(a for a in p._actions if isinstance(a, argparse._SubParsersAction))
+    assert set(sub.choices) == set(COMMANDS)
+
+
+def test_typed_options_refuse_bad_values_by_name():
+    with pytest.raises(ValueError, match="test must lie in"):
+        AcquireOptions(n=5, test=6)
+    with pytest.raises(ValueError, match="input 'depth' not one of rgb, binary"):
+        RetrainOptions(data=["d"], input="depth")
+    with pytest.raises(ValueError, match="at least one acquired dataset"):
+        RetrainOptions(data=[])
+    assert RetrainOptions(data=["d"]).lr == FINE_TUNE_LR
+
+
+def test_the_console_turns_a_bad_option_into_a_bad_request():
+    with pytest.raises(BusError) as e:
+        _options(AcquireOptions, n=0)
+    assert e.value.code == ErrorCode.BAD_REQUEST and "n must be at least 1" in e.value.message
+
+
+def test_a_bad_option_is_a_usage_error_before_the_bus_is_tried(capsys):
+    # no router anywhere: the options are refused first, at once, with exit code 2
+    assert main(["-e", "tcp/127.0.0.1:1", "acquire", "--n", "3", "--test", "4"]) == 2
+    assert "test must lie in [0, n=3], got 4" in capsys.readouterr().err

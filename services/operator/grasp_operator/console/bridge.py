@@ -10,7 +10,6 @@ the bus returns becomes an event with its code and message.
 
 from __future__ import annotations
 
-import argparse
 import logging
 import threading
 import time
@@ -33,7 +32,6 @@ from grasp_bus.messages import (
     StopReply,
     StopRequest,
     decode,
-    frame_camera_height,
 )
 from grasp_operator.look import look
 from grasp_operator.results import result_dict
@@ -126,12 +124,7 @@ class Bridge:
             if frame is None:
                 continue
             try:
-                dets, angle, notes = look(
-                    self.session,
-                    frame.image,
-                    timeout=self.timeout,
-                    camera_height=frame_camera_height(frame),
-                )
+                dets, angle, notes = look(self.session, frame, timeout=self.timeout)
             except BusError as err:
                 self.overlay = ([], None)
                 self.emit({"type": "perception", "ok": False, "message": err.message})
@@ -253,48 +246,38 @@ class Bridge:
 
     def acquire(self, n: int, seed: int, out: str) -> Event:
         """The paper's Acquisition: ``n`` detector crops with true angles, with progress."""
-        from grasp_operator.acquire import acquire
+        from grasp_operator.acquire import AcquireOptions, acquire
 
-        args = argparse.Namespace(
-            n=n, test=max(1, n // 5), seed=seed, out=out, no_progress=True, timeout=self.timeout
-        )
+        opts = _options(AcquireOptions, n=n, test=max(1, n // 5), seed=seed, out=out,
+                        timeout=self.timeout)  # fmt: skip
 
         def progress(done: int, total: int) -> None:
             self.emit({"type": "job", "action": "acquire", "done": done, "total": total})
 
-        return {"type": "acquired", **acquire(self.session, args, on_progress=progress)}
+        return {"type": "acquired", **acquire(self.session, opts, on_progress=progress)}
 
     def retrain(self, data: str, epochs: int, accept_mae: float | None, out: str) -> Event:
         """Fine-tune the served angle network on acquired crops; hot-reload it if no worse."""
-        from grasp_operator.acquire import FINE_TUNE_LR, retrain
+        from grasp_operator.acquire import RetrainOptions, retrain
 
         if not (Path(data) / "labels.json").is_file():
             raise BusError(
                 ErrorCode.BAD_REQUEST, f"no acquired dataset at {data} (run Acquisition)"
             )
-        args = argparse.Namespace(
-            data=[data],
-            input="rgb",
-            epochs=epochs,
-            max_minutes=None,
-            out=out,
-            accept_mae=accept_mae,
-            mix=[],
-            lr=FINE_TUNE_LR,
-            from_scratch=False,
-            timeout=self.timeout,
-        )
+        opts = _options(RetrainOptions, data=[data], epochs=epochs, accept_mae=accept_mae,
+                        out=out, timeout=self.timeout)  # fmt: skip
 
         def progress(done: int, total: int) -> None:
             self.emit({"type": "job", "action": "retrain", "done": done, "total": total})
 
-        res = retrain(self.session, args, on_progress=progress)
+        res = retrain(self.session, opts, on_progress=progress)
         return {
             "type": "retrained",
             "accepted": True,
             "mae_deg": res["val_mae_deg"],
             "served_mae_deg": res["served_val_mae_deg"],
             "model": res["model"],
+            "sha256": res["sha256"],
         }
 
     def close(self) -> None:
@@ -305,3 +288,11 @@ class Bridge:
         for t in self._threads:
             t.join(timeout=2.0)
         self.token.undeclare()
+
+
+def _options(cls: type, **values: object) -> object:
+    """Typed options from the page's values; a bad value is a bad_request in words."""
+    try:
+        return cls(**values)
+    except ValueError as err:
+        raise BusError(ErrorCode.BAD_REQUEST, str(err)) from None

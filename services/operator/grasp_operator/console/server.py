@@ -195,4 +195,3 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
         help="detections drawn on the live view this often (0: none; default 5)",
     )
     c.add_argument("--data-dir", default="out/console", help="Acquisition and retrain output")
-    c.set_defaults(fn=serve)

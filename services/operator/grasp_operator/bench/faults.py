@@ -355,7 +355,7 @@ def _replicas(args: argparse.Namespace) -> dict:
 
 def _netns_cases(args: argparse.Namespace) -> dict:
     """The detector, then the sim, behind a veth link that is cut for 3 s mid-pick."""
-    from grasp_operator.netns import NetnsLink, available
+    from grasp_operator.bench.netns import NetnsLink, available
 
     ok, why = available()
     if not ok:
