@@ -8,7 +8,10 @@
 # this machine's local index, both through build arguments (docker/base.Dockerfile).
 #
 # Checks: up and healthy; `grasp status`, `snapshot` and a pick of each object from the
-# operator container; the detector swapped for the classic one; the detector crashed (its
+# operator container; the served detector image holds no training package; the paper's
+# Acquisition across containers (acquire, retrain-angle, hot-reload: the operator's container
+# shares no disk with the angle container, so the checkpoint travels as bytes on the bus; the
+# served model id changes and a pick succeeds after it); the detector swapped for the classic one; the detector crashed (its
 # process SIGKILLed from the host) and brought back by the restart policy; two detector
 # replicas; `down` within 10 s with no container killed; then docker-compose.secure.yml
 # (certificates made by the operator image): a pick, and plain TCP refused. Last line: a JSON
@@ -133,7 +136,14 @@ up_s=$(since "$t_up")
 grasp status >&2
 # the operator image runs every `grasp` command: each one's code imports, certs runs offline
 compose run --rm -T --entrypoint python grasp-operator -c "import grasp_operator.acquire, \
-grasp_operator.bench, grasp_operator.faults, grasp_operator.certs, grasp_angle.train" >&2
+grasp_operator.bench.pick, grasp_operator.bench.faults, grasp_operator.certs, grasp_angle.train" >&2
+# the served detector image holds what serves, not what trains (grasp_detector_train)
+detector_no_train=false
+if podman run --rm --entrypoint python zgrasp/grasp-detector:0.1.0 -c "import grasp_detector.service" >&2 &&
+  ! podman run --rm --entrypoint python zgrasp/grasp-detector:0.1.0 -c "import grasp_detector_train" 2>/dev/null; then
+  detector_no_train=true
+fi
+log "served detector image without grasp_detector_train: $detector_no_train"
 grasp certs --out /tmp/certs >/dev/null
 grasp snapshot /work/out/compose/frame.png >&2
 [ -s out/compose/frame.png ]
@@ -144,6 +154,64 @@ for obj in cylinder parallelepiped toroid; do
   picks[$obj]=$(pick "$obj"); i=$((i + 1))
   log "pick $obj: ${picks[$obj]}"
 done
+
+# --- Acquisition across containers: acquire, retrain-angle, hot-reload by bytes -------------
+# The shipped model is already within about 0.3 deg on acquired crops, so whether a short
+# fine-tune beats it is a coin flip; as tests/test_acquisition.py does, a weak model (10
+# epochs from scratch on the acquired crops) is served first, by bytes over the bus, and
+# retrain-angle must then fine-tune it into a better one. The shipped weights are put back
+# (by bytes) before the next checks.
+ANGLE_PY='
+import sys
+from pathlib import Path
+import zenoh
+from grasp_bus import keys
+from grasp_bus.messages import WeightsReply, WeightsRequest
+from grasp_operator.acquire import reload_everywhere
+from grasp_runtime.client import call
+from grasp_runtime.config import make_config
+s = zenoh.open(make_config(connect_timeout=10))
+try:
+    if sys.argv[1] == "served":  # the served rgb model id; its checkpoint saved to argv[2]
+        rep = call(s, keys.ANGLE_WEIGHTS, WeightsRequest(input="rgb"), WeightsReply, 10)
+        if len(sys.argv) > 2:
+            Path(sys.argv[2]).write_bytes(rep.checkpoint)
+        print(rep.model)
+    else:  # serve the checkpoint file argv[2] on every replica, its bytes in the request
+        print(next(iter(reload_everywhere(s, Path(sys.argv[2]), "rgb", 60).values())).model)
+finally:
+    s.close()
+'
+angle() { compose run --rm -T --entrypoint python grasp-operator -c "$ANGLE_PY" "$@" 2>>"$RUN/angle.err" | tail -1; }
+acq=/work/out/compose/acq
+retrain_ok=false; retrain_pick=false; shipped=""; weak=""; retrained=""; restored=""
+t_retrain=$(now)
+rm -rf out/compose/acq
+if shipped=$(angle served /work/out/compose/shipped_rgb.pt) &&
+  grasp --json acquire --n 40 --test 20 --seed 61000 --out "$acq/data" --no-progress >"$RUN/acquire.json" &&
+  compose run --rm -T --entrypoint python grasp-operator -m grasp_angle.train --input rgb \
+    --epochs 10 --data "$acq/data" --out "$acq/weak" --export "$acq/weak_rgb.pt" --no-progress >&2 &&
+  weak=$(angle reload "$acq/weak_rgb.pt") &&
+  grasp --json retrain-angle --data "$acq/data" --epochs 30 --out "$acq/run" >"$RUN/retrain.json"; then
+  retrained=$(angle served) || true
+  grasp reset --seed 7050 >/dev/null
+  retrain_pick=$(pick cylinder) || true
+  python3 - "$RUN/retrain.json" "$shipped" "$weak" "$retrained" "$retrain_pick" <<'EOF2' && retrain_ok=true
+import json, sys
+r = json.loads(open(sys.argv[1]).read().strip().splitlines()[-1])
+shipped, weak, now, picked = sys.argv[2:6]
+print(f"test-compose: served {shipped} -> weak {weak} -> retrained {now} "
+      f"(val MAE {r['val_mae_deg']} < {r['served_val_mae_deg']} deg), sha256 {r['sha256'][:12]}, "
+      f"pick after it: {picked}", file=sys.stderr)
+assert r["ok"] and r["previous"] == weak != shipped, r
+assert now == r["model"] != weak and r["val_mae_deg"] < r["served_val_mae_deg"], r
+assert len(r["sha256"]) == 64 and picked == "true"
+EOF2
+fi
+[ -f out/compose/shipped_rgb.pt ] && { restored=$(angle reload /work/out/compose/shipped_rgb.pt) || true; }
+[ "$restored" = "$shipped" ] || { log "the shipped angle model was not restored ($restored)"; retrain_ok=false; }
+retrain_s=$(since "$t_retrain")
+log "retrain across containers: $retrain_ok in $retrain_s s"
 
 # --- swap the detector for the classic one, as the README says --------------------------------
 compose stop grasp-detector >&2
@@ -226,7 +294,7 @@ sizes=$(for t in base router grasp-sim grasp-detector grasp-angle grasp-planner 
 done)
 python3 - "$build_s" "$up_s" "$down_s" "$swap_ok" "$restart_ok" "$replicas_ok" "$killed" "$left" \
   "${picks[cylinder]}" "${picks[parallelepiped]}" "${picks[toroid]}" "{${sizes%,}}" \
-  "$secure_ok" "$plain_refused" <<'EOF'
+  "$secure_ok" "$plain_refused" "$retrain_ok" "$retrain_s" "$detector_no_train" <<'EOF'
 import json, sys
 a = sys.argv[1:]
 picks = {"cylinder": a[8] == "true", "parallelepiped": a[9] == "true", "toroid": a[10] == "true"}
@@ -236,8 +304,11 @@ out = {
     "swap_ok": a[3] == "true", "restart_ok": a[4] == "true", "replicas_ok": a[5] == "true",
     "down_s": float(a[2]), "killed": int(a[6]), "left_running": int(a[7]),
     "secure_pick_ok": a[12] == "true", "secure_plain_tcp_refused": a[13] == "true",
+    "retrain_ok": a[14] == "true", "retrain_s": float(a[15]),
+    "detector_image_without_training": a[16] == "true",
 }
 ok = (all(picks.values()) and out["swap_ok"] and out["restart_ok"] and out["replicas_ok"]
+      and out["retrain_ok"] and out["detector_image_without_training"]
       and out["down_s"] < 10 and out["killed"] == 0 and out["left_running"] == 0
       and out["secure_pick_ok"] and out["secure_plain_tcp_refused"])
 print(json.dumps({"ok": ok, **out}))

@@ -7,10 +7,13 @@ the error) gives both figures. A ruined fine-tune is refused and the old model k
 
 from __future__ import annotations
 
+import hashlib
 import json
 import subprocess
 import sys
+from pathlib import Path
 
+import cv2
 import numpy as np
 import pytest
 from stacks import LocalStack
@@ -46,9 +49,20 @@ def acquired(stack, tmp_path_factory):
     return out
 
 
+def test_acquisition_stores_the_crops_the_angle_service_cut(acquired):
+    """The dataset holds what the network read: grasp-angle's own 50x50 crops (want_crop)."""
+    labels = json.loads((acquired / "labels.json").read_text())
+    first = labels["crops"][0]["file"]
+    rgb = cv2.imread(str(acquired / "rgb" / first))
+    binary = cv2.imread(str(acquired / "binary" / first), cv2.IMREAD_GRAYSCALE)
+    assert rgb.shape == (50, 50, 3) and binary.shape == (50, 50)
+    assert set(np.unique(binary)) <= {0, 255} and rgb.std() > 5  # a crop, not a blank
+
+
 def _served(stack) -> str:
-    crop = Image.from_array(np.full((50, 50, 3), 128, np.uint8))
-    return call(stack.session, keys.ANGLE_ESTIMATE, AngleRequest(image=crop), AngleReply, 10).model
+    img = Image.from_array(np.full((224, 224, 3), 128, np.uint8))
+    req = AngleRequest(image=img, box=[90.0, 90.0, 130.0, 120.0])
+    return call(stack.session, keys.ANGLE_ESTIMATE, req, AngleReply, 10).model
 
 
 def test_the_served_checkpoint_comes_over_the_bus(stack):
@@ -89,7 +103,9 @@ def _serve_a_weak_model(stack, acquired, tmp_path) -> str:
         capture_output=True, text=True, timeout=120,
     )  # fmt: skip
     assert p.returncode == 0, p.stderr
-    rep = call(stack.session, keys.ANGLE_RELOAD, ReloadRequest(path=str(weak)), ReloadReply, 30)
+    req = ReloadRequest(checkpoint=weak.read_bytes())  # bytes: no disk shared with the service
+    rep = call(stack.session, keys.ANGLE_RELOAD, req, ReloadReply, 30)
+    assert rep.sha256 == hashlib.sha256(weak.read_bytes()).hexdigest()
     assert _served(stack) == rep.model
     return rep.model
 
@@ -107,3 +123,4 @@ def test_fine_tuning_on_acquired_crops_is_accepted_and_served(stack, acquired, t
     assert res["val_mae_deg"] < res["served_val_mae_deg"]
     assert res["previous"] == before and _served(stack) == res["model"] != before
     assert res["metrics"]["baseline_model"] == before
+    assert res["sha256"] == hashlib.sha256(Path(res["weights"]).read_bytes()).hexdigest()
