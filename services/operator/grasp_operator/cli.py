@@ -34,7 +34,7 @@ from grasp_bus.messages import (
     ResetRequest,
     SceneReply,
 )
-from grasp_operator import bench, certs, record, replay, report, view
+from grasp_operator import bench, certs, console, record, replay, report, view
 from grasp_operator.acquire import (
     FINE_TUNE_LR,
     AcquireOptions,
@@ -42,7 +42,6 @@ from grasp_operator.acquire import (
     acquire,
     retrain,
 )
-from grasp_operator.console import server as console
 from grasp_operator.look import look
 from grasp_operator.results import result_dict
 from grasp_operator.status import StatusFailed, UsageError, cmd_status, print_status
@@ -283,9 +282,13 @@ def _close(session: zenoh.Session) -> None:
 
 
 def main(argv: list[str] | None = None) -> int:
-    """Run one CLI command; see the module docstring for exit codes."""
+    """Run one CLI command; see the module docstring for exit codes.
+
+    Without a bus (exit 3) or with a session close left behind, the process exits at once
+    (os._exit) instead of waiting for zenoh's threads: call _main in-process instead.
+    """
     code = _main(argv)
-    if _abandoned.is_set():  # exit now rather than wait for zenoh's threads
+    if _abandoned.is_set() or code == EXIT_NO_BUS:  # now, rather than wait for zenoh's threads
         sys.stdout.flush()
         sys.stderr.flush()
         os._exit(code)
@@ -306,6 +309,13 @@ def _open(args: argparse.Namespace) -> zenoh.Session | None:
         print(f"grasp: cannot reach the zenoh router: {err.explain(args.verbose)}{hint}",
               file=sys.stderr)  # fmt: skip
         return None
+
+
+def _console(session: zenoh.Session, args: argparse.Namespace) -> dict:
+    """``grasp console`` (the web server is imported only for it)."""
+    from grasp_operator.console.server import serve
+
+    return serve(session, args)
 
 
 def _print_fields(result: dict) -> None:
@@ -345,7 +355,7 @@ COMMANDS: dict[str, Command] = {
     "retrain-angle": Command(retrain, options=_retrain_options),
     "bench": Command(bench.cmd_bench, session=False),
     "certs": Command(certs.cmd_certs, session=False),
-    "console": Command(console.serve),
+    "console": Command(_console),
     "record": Command(record.record),
     "replay": Command(replay.replay),
     "view": Command(view.view),

@@ -6,7 +6,7 @@ import pytest
 from grasp_bus.errors import BusError, ErrorCode
 from grasp_bus.messages import Detection
 from grasp_operator.acquire import FINE_TUNE_LR, AcquireOptions, RetrainOptions
-from grasp_operator.cli import COMMANDS, build_parser, main
+from grasp_operator.cli import COMMANDS, _main, build_parser
 from grasp_operator.console.bridge import _options
 from grasp_operator.draw import annotate
 
@@ -64,5 +64,5 @@ def test_the_console_turns_a_bad_option_into_a_bad_request():
 
 def test_a_bad_option_is_a_usage_error_before_the_bus_is_tried(capsys):
     # no router anywhere: the options are refused first, at once, with exit code 2
-    assert main(["-e", "tcp/127.0.0.1:1", "acquire", "--n", "3", "--test", "4"]) == 2
+    assert _main(["-e", "tcp/127.0.0.1:1", "acquire", "--n", "3", "--test", "4"]) == 2
     assert "test must lie in [0, n=3], got 4" in capsys.readouterr().err

@@ -14,7 +14,7 @@ import zenoh
 
 # How long a command-line client waits for the router before it says none is there: a local
 # router answers a TCP connect in milliseconds, so this only bounds the wait for no router.
-FIRST_CONTACT_S = 1.5
+FIRST_CONTACT_S = 1.0
 START_HINT = "start the stack (`grasp-stack`, or `docker compose up`)"
 
 

@@ -176,22 +176,3 @@ def serve(session: zenoh.Session, args: argparse.Namespace) -> dict:
     finally:
         console.bridge.close()
     return {"served": f"http://{args.host}:{args.port}/"}
-
-
-def add_parser(sub: argparse._SubParsersAction) -> None:
-    """The ``console`` subcommand."""
-    c = sub.add_parser("console", help="the operator console in the browser (live view, buttons)")
-    c.add_argument("--port", type=int, default=8080, help="HTTP port (default 8080)")
-    c.add_argument(
-        "--host",
-        default="127.0.0.1",
-        help="address to bind (default 127.0.0.1: this machine only; the page has no login, "
-        "so anyone who reaches a wider address can drive the robot)",
-    )
-    c.add_argument(
-        "--detect-hz",
-        type=float,
-        default=5.0,
-        help="detections drawn on the live view this often (0: none; default 5)",
-    )
-    c.add_argument("--data-dir", default="out/console", help="Acquisition and retrain output")
