@@ -134,10 +134,10 @@ class PickFailed(Exception):
         self.result = result
 
 
-def _typed(cls: type, **values: object) -> object:
+def _typed(build: Callable[..., object], *args: object, **values: object) -> object:
     """Typed options from the flags; a value they refuse is a usage error (exit 2)."""
     try:
-        return cls(**values)
+        return build(*args, **values)
     except ValueError as err:
         raise UsageError(str(err)) from None
 
@@ -353,7 +353,7 @@ COMMANDS: dict[str, Command] = {
     "pick": Command(cmd_pick, show=_print_pick),
     "acquire": Command(acquire, options=_acquire_options),
     "retrain-angle": Command(retrain, options=_retrain_options),
-    "bench": Command(bench.cmd_bench, session=False),
+    "bench": Command(bench.run, session=False, options=lambda a: _typed(bench.options, a)),
     "certs": Command(certs.cmd_certs, session=False),
     "console": Command(_console),
     "record": Command(record.record),

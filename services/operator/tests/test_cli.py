@@ -5,7 +5,10 @@ import pytest
 
 from grasp_bus.errors import BusError, ErrorCode
 from grasp_bus.messages import Detection
+from grasp_operator import bench
 from grasp_operator.acquire import FINE_TUNE_LR, AcquireOptions, RetrainOptions
+from grasp_operator.bench.faults import FaultOptions
+from grasp_operator.bench.pick import PickBenchOptions
 from grasp_operator.cli import COMMANDS, _main, build_parser
 from grasp_operator.console.bridge import _options
 from grasp_operator.draw import annotate
@@ -66,3 +69,15 @@ def test_a_bad_option_is_a_usage_error_before_the_bus_is_tried(capsys):
     # no router anywhere: the options are refused first, at once, with exit code 2
     assert _main(["-e", "tcp/127.0.0.1:1", "acquire", "--n", "3", "--test", "4"]) == 2
     assert "test must lie in [0, n=3], got 4" in capsys.readouterr().err
+
+
+def test_bench_flags_become_typed_options():
+    p = build_parser()
+    opts = bench.options(p.parse_args(["bench", "faults", "--targets", "sim,router"]))
+    assert isinstance(opts, FaultOptions) and opts.targets == ["sim", "router"]
+    assert opts.signals == ["KILL", "STOP"] and opts.netns
+    opts = bench.options(p.parse_args(["-e", "tcp/h:1", "bench", "pick", "--no-progress"]))
+    assert isinstance(opts, PickBenchOptions) and opts.connect == ["tcp/h:1"]
+    assert not opts.progress_bar
+    with pytest.raises(ValueError, match="signals \\['HUP'\\]: choose among KILL, STOP"):
+        FaultOptions(signals=["HUP"])

@@ -8,17 +8,42 @@ namespaces where this machine allows them (grasp_operator.bench.netns).
 from __future__ import annotations
 
 import argparse
+from typing import TYPE_CHECKING
+
+if TYPE_CHECKING:
+    from grasp_operator.bench.faults import FaultOptions
+    from grasp_operator.bench.pick import PickBenchOptions
 
 
-def cmd_bench(args: argparse.Namespace) -> dict:
-    """Seeded picks or the fault matrix; each manages its own session (and maybe a stack)."""
+def options(args: argparse.Namespace) -> PickBenchOptions | FaultOptions:
+    """The flags as the bench's typed options; a value they refuse raises ValueError."""
+    from grasp_operator.bench.faults import SIGNALS, TARGETS, FaultOptions
+    from grasp_operator.bench.pick import PickBenchOptions
+
     if args.what == "faults":
-        from grasp_operator.bench.faults import bench_faults
+        return FaultOptions(
+            seed=args.seed, at=args.at, strike=args.strike, resume_after=args.resume_after,
+            targets=_names(args.targets, TARGETS), signals=_names(args.signals, SIGNALS),
+            detector=args.detector, hung_after=args.hung_after,
+            replica_picks=args.replica_picks, netns=args.netns,
+        )  # fmt: skip
+    return PickBenchOptions(
+        episodes_per_case=args.episodes_per_case, seed=args.seed,
+        pick_timeout=args.pick_timeout, timeout=args.timeout,
+        progress_bar=not args.no_progress, connect=args.connect, secure=args.secure,
+    )  # fmt: skip
 
-        return bench_faults(args)
+
+def run(opts: PickBenchOptions | FaultOptions) -> dict:
+    """Seeded picks or the fault matrix; each manages its own session (and maybe a stack)."""
+    from grasp_operator.bench.faults import FaultOptions, bench_faults
     from grasp_operator.bench.pick import bench_pick
 
-    return bench_pick(args)
+    return bench_faults(opts) if isinstance(opts, FaultOptions) else bench_pick(opts)
+
+
+def _names(flag: str | None, default: object) -> list[str]:
+    return [n for n in flag.split(",") if n] if flag else list(default)
 
 
 def add_parser(sub: argparse._SubParsersAction) -> None:

@@ -16,7 +16,6 @@ process is resumed before it would be killed and the resume itself is exercised.
 
 from __future__ import annotations
 
-import argparse
 import json
 import os
 import signal
@@ -26,6 +25,7 @@ import tempfile
 import threading
 import time
 from contextlib import suppress
+from dataclasses import dataclass, field
 
 import numpy as np
 import zenoh
@@ -57,6 +57,32 @@ STRIKE_STAGE = {"detector": "refine", "angle": "refine"}
 SIGNALS = {"KILL": signal.SIGKILL, "STOP": signal.SIGSTOP}
 HANG_S = 30.0  # a CLI that has not returned this long after the fault is a hang
 LINK_DOWN_S = 3.0  # how long a network link stays cut
+
+
+@dataclass
+class FaultOptions:
+    """``grasp bench faults``: which faults, when, and on what kind of stack (module docstring)."""
+
+    seed: int = 1000
+    at: float = 2.5
+    strike: str = "stage"
+    resume_after: float = 20.0
+    targets: list[str] = field(default_factory=lambda: list(TARGETS))
+    signals: list[str] = field(default_factory=lambda: list(SIGNALS))
+    detector: str = "faster-rcnn"
+    hung_after: float = 30.0
+    replica_picks: int = 10
+    netns: bool = True
+
+    def __post_init__(self) -> None:
+        bad = [t for t in self.targets if t not in TARGETS]
+        if bad or not self.targets:
+            raise ValueError(f"targets {bad or '(none)'}: choose among {', '.join(TARGETS)}")
+        bad = [s for s in self.signals if s not in SIGNALS]
+        if bad or not self.signals:
+            raise ValueError(f"signals {bad or '(none)'}: choose among {', '.join(SIGNALS)}")
+        if self.strike not in ("stage", "time"):
+            raise ValueError(f"strike {self.strike!r} not one of stage, time")
 
 
 class Watch:
@@ -161,7 +187,7 @@ class Bench:
 
     def __init__(
         self,
-        args: argparse.Namespace,
+        args: FaultOptions,
         detectors: int = 1,
         wrap=None,
         listen=(),
@@ -326,7 +352,7 @@ def _summary(cases: list[dict], replica: dict | None, netns: dict) -> dict:
     }
 
 
-def _replicas(args: argparse.Namespace) -> dict:
+def _replicas(args: FaultOptions) -> dict:
     """Two detector replicas, one frozen for the whole run: every pick must still succeed.
 
     The stack does not kill hung services here (it would replace the frozen replica after
@@ -353,7 +379,7 @@ def _replicas(args: argparse.Namespace) -> dict:
         b.close()
 
 
-def _netns_cases(args: argparse.Namespace) -> dict:
+def _netns_cases(args: FaultOptions) -> dict:
     """The detector, then the sim, behind a veth link that is cut for 3 s mid-pick."""
     from grasp_operator.bench.netns import NetnsLink, available
 
@@ -381,10 +407,9 @@ def _netns_cases(args: argparse.Namespace) -> dict:
     return {"available": True, "why": "", "cases": out}
 
 
-def bench_faults(args: argparse.Namespace) -> dict:
+def bench_faults(args: FaultOptions) -> dict:
     """Run the whole matrix; every process it started is stopped by pid at the end."""
-    targets = args.targets.split(",") if args.targets else list(TARGETS)
-    sigs = args.signals.split(",") if args.signals else list(SIGNALS)
+    targets, sigs = args.targets, args.signals
     cases = []
     b = Bench(args)
     try:

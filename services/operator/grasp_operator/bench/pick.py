@@ -8,10 +8,10 @@ stopped afterwards.
 
 from __future__ import annotations
 
-import argparse
 import logging
 import os
 import tempfile
+from dataclasses import dataclass
 
 import numpy as np
 import zenoh
@@ -38,12 +38,35 @@ GRIPPERS = GRIPPER_NAMES
 log = logging.getLogger("grasp-bench")
 
 
+@dataclass
+class PickBenchOptions:
+    """``grasp bench pick``: ``episodes_per_case`` seeded picks per object and gripper.
+
+    ``connect``/``secure``: the stack to use (as the CLI's -e and --secure); when no planner
+    is alive there, a local stack is started and stopped afterwards.
+    """
+
+    episodes_per_case: int = 5
+    seed: int = 1000
+    pick_timeout: float = 120.0
+    timeout: float = 10.0
+    progress_bar: bool = False
+    connect: list[str] | None = None
+    secure: str | None = None
+
+    def __post_init__(self) -> None:
+        if self.episodes_per_case < 1:
+            raise ValueError(f"episodes_per_case must be at least 1, got {self.episodes_per_case}")
+        if self.pick_timeout <= 0 or self.timeout <= 0:
+            raise ValueError("pick_timeout and timeout must be positive")
+
+
 def episode_seed(seed: int, case: int, k: int) -> int:
     """Scene seed of episode k of case index ``case``."""
     return seed + 1000 * case + k
 
 
-def _episodes(session: zenoh.Session, args: argparse.Namespace) -> dict:
+def _episodes(session: zenoh.Session, args: PickBenchOptions) -> dict:
     from tqdm import tqdm
 
     cases = [(o, g) for o in OBJECTS for g in GRIPPERS]
@@ -51,7 +74,7 @@ def _episodes(session: zenoh.Session, args: argparse.Namespace) -> dict:
     results: dict[str, list[bool]] = {f"{o}/{g}": [] for o, g in cases}
     cycles, computes, failures, looked = [], [], [], []
     traffic: dict[str, list[dict[str, int]]] = {o: [] for o in OBJECTS}
-    bar = tqdm(total=n * len(cases), desc="picks", unit="pick", disable=args.no_progress)
+    bar = tqdm(total=n * len(cases), desc="picks", unit="pick", disable=not args.progress_bar)
     for c, (obj, grip) in enumerate(cases):
         for k in range(n):
             seed = episode_seed(args.seed, c, k)
@@ -122,7 +145,7 @@ def _traffic(by_object: dict[str, list[dict[str, int]]]) -> dict:
     return out
 
 
-def bench_pick(args: argparse.Namespace) -> dict:
+def bench_pick(args: PickBenchOptions) -> dict:
     """Run the benchmark against a live stack, or a local one it starts and stops."""
     from grasp_ops.launch import free_port
     from grasp_ops.stack import Stack, installed_services
