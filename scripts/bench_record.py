@@ -2,6 +2,8 @@
 
 One local stack (sim streaming at 15 Hz), the same seeded picks of every object and gripper
 in rounds that alternate: without a recorder, then with `grasp record` writing every frame.
+Besides the cycle times it reports what the recorder process itself spent: CPU seconds per
+second recorded (its user + system time, from wait4) and the file size.
 """
 
 from __future__ import annotations
@@ -60,7 +62,7 @@ def main() -> int:
     )
     stack.start(timeout=120)
     cycles: dict[str, list[float]] = {"without": [], "with": []}
-    sizes = []
+    sizes, cpu, wall = [], 0.0, 0.0
     try:
         with zenoh.open(make_config(connect=[ep], connect_timeout=10)) as s:
             for r in range(args.rounds):
@@ -73,10 +75,16 @@ def main() -> int:
                     text=True,
                 )
                 rec.stdout.readline()  # "recording into ..."
+                t0 = time.monotonic()
                 time.sleep(0.5)
                 cycles["with"] += picks(s, seeds)
                 rec.send_signal(signal.SIGINT)
-                rec.wait(timeout=30)
+                _, status, usage = os.wait4(rec.pid, 0)  # its rusage: what recording cost
+                rec.returncode = os.waitstatus_to_exitcode(status)
+                if rec.returncode != 0:
+                    raise SystemExit(f"grasp record exited with {rec.returncode}")
+                wall += time.monotonic() - t0
+                cpu += usage.ru_utime + usage.ru_stime
                 sizes.append(os.path.getsize(out))
     finally:
         stack.stop()
@@ -88,7 +96,9 @@ def main() -> int:
                 "picks_each": len(cycles["with"]),
                 "cycle_s_p50": p50,
                 "cost_pct": round(100 * (p50["with"] - p50["without"]) / p50["without"], 2),
+                "recorder_cpu_s_per_s": round(cpu / wall, 3),
                 "mcap_mb_per_round": [round(x / 1e6, 1) for x in sizes],
+                "mcap_mb_per_s": round(sum(sizes) / 1e6 / wall, 2),
             }
         )
     )

@@ -23,6 +23,7 @@ import zenoh
 from grasp_bus import keys
 from grasp_bus.errors import BusError, ErrorCode
 from grasp_bus.messages import (
+    ENCODING_PREFIX,
     OBJECT_NAMES,
     DetectReply,
     DetectRequest,
@@ -31,6 +32,7 @@ from grasp_bus.messages import (
     Tap,
     decode,
 )
+from grasp_operator.record import SCHEMA_PREFIX
 from grasp_runtime.client import call_retry
 
 IOU_MATCH = 0.5
@@ -48,7 +50,7 @@ def raw_messages(
                 continue
             if topics and channel.topic not in topics:
                 continue
-            yield channel.topic, schema.name.removeprefix("grasp.v3."), msg.log_time, msg.data
+            yield channel.topic, schema.name.removeprefix(SCHEMA_PREFIX), msg.log_time, msg.data
 
 
 def play(session: zenoh.Session, path: Path, topics: set[str], rate: float | None) -> dict:
@@ -67,7 +69,7 @@ def play(session: zenoh.Session, path: Path, topics: set[str], rate: float | Non
             pub = pubs[key] = session.declare_publisher(
                 key, congestion_control=zenoh.CongestionControl.BLOCK
             )
-        pub.put(data, encoding=zenoh.Encoding(f"application/msgpack;grasp.v3.{typ}"))
+        pub.put(data, encoding=zenoh.Encoding(ENCODING_PREFIX + typ))
         n += 1
     for p in pubs.values():
         p.undeclare()
