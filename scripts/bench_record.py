@@ -3,7 +3,9 @@
 One local stack (sim streaming at 15 Hz), the same seeded picks of every object and gripper
 in rounds that alternate: without a recorder, then with `grasp record` writing every frame.
 Besides the cycle times it reports what the recorder process itself spent: CPU seconds per
-second recorded (its user + system time, from wait4) and the file size.
+second recorded and per frame recorded (its user + system time, from wait4; frames
+streamed faster or slower on a loaded machine change the first, not the second) and the
+file size.
 """
 
 from __future__ import annotations
@@ -48,6 +50,16 @@ def picks(session: zenoh.Session, seeds: list[int]) -> list[float]:
     return out
 
 
+def recorded_frames(path: str) -> int:
+    """How many streamed frames the recording holds (from its summary's statistics)."""
+    from mcap.reader import make_reader
+
+    with open(path, "rb") as f:
+        summary = make_reader(f).get_summary()
+    counts = summary.statistics.channel_message_counts
+    return sum(counts.get(i, 0) for i, c in summary.channels.items() if c.topic == keys.SIM_FRAME)
+
+
 def main() -> int:
     """Alternate rounds with and without a recorder; print cycle p50s and the difference."""
     p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
@@ -62,7 +74,7 @@ def main() -> int:
     )
     stack.start(timeout=120)
     cycles: dict[str, list[float]] = {"without": [], "with": []}
-    sizes, cpu, wall = [], 0.0, 0.0
+    sizes, cpu, wall, frames = [], 0.0, 0.0, 0
     try:
         with zenoh.open(make_config(connect=[ep], connect_timeout=10)) as s:
             for r in range(args.rounds):
@@ -86,6 +98,7 @@ def main() -> int:
                 wall += time.monotonic() - t0
                 cpu += usage.ru_utime + usage.ru_stime
                 sizes.append(os.path.getsize(out))
+                frames += recorded_frames(out)
     finally:
         stack.stop()
     p50 = {k: round(float(np.median(v)), 3) for k, v in cycles.items()}
@@ -97,6 +110,8 @@ def main() -> int:
                 "cycle_s_p50": p50,
                 "cost_pct": round(100 * (p50["with"] - p50["without"]) / p50["without"], 2),
                 "recorder_cpu_s_per_s": round(cpu / wall, 3),
+                "frames_recorded": frames,
+                "recorder_cpu_ms_per_frame": round(1000 * cpu / max(frames, 1), 2),
                 "mcap_mb_per_round": [round(x / 1e6, 1) for x in sizes],
                 "mcap_mb_per_s": round(sum(sizes) / 1e6 / wall, 2),
             }

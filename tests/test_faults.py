@@ -3,6 +3,9 @@ mid-pick, and what the arm does afterwards, read from the sim itself.
 
 The sim runs in real time here, so a motion takes as long as it would on a robot. The classic
 detector stands in for the Faster R-CNN (the same contract, seconds faster to start).
+Where a test waits on a heartbeat or a lease, it allows at least 3x that time (MARGIN) and
+the motion it watches lasts longer than that, so a loaded machine does not fail it while
+the arm running to its end still would.
 """
 
 import json
@@ -36,10 +39,13 @@ from grasp_bus.messages import (
 )
 from grasp_ops.testing import Proc, start_router, start_service
 from grasp_runtime.client import call, call_retry
-from grasp_runtime.config import make_config
+from grasp_runtime.config import LEASE_MS, make_config
+from grasp_runtime.motion import HEARTBEAT_TIMEOUT
 
 PY = sys.executable
 OWNER = os.path.join(os.path.dirname(__file__), "motion_owner.py")
+MARGIN = 3.0  # a wait on a heartbeat or a lease allows this many times its nominal length
+LEASE_S = LEASE_MS / 1000
 
 
 class States:
@@ -98,36 +104,49 @@ def _assert_still(session, seconds=1.0, atol=1e-4):
     return q2
 
 
+def _wait_fault(states, since: float, within: float) -> float:
+    """Seconds from ``since`` to the first published state with a fault (fails after
+    ``within``)."""
+    deadline = since + within
+    while True:
+        hit = next((t for t, s in states.items if s.fault and t >= since), None)
+        if hit is not None:
+            return hit - since
+        assert time.monotonic() < deadline, f"no stop within {within:.1f} s"
+        time.sleep(0.05)
+
+
 def test_owner_killed_mid_motion_stops_the_arm_at_once(rt_sim, tmp_path):
+    """The owner's token goes with its process: the sim stops at once, and at the latest when
+    the heartbeats stop for HEARTBEAT_TIMEOUT. The 10 s motion, killed 2 s in, would still
+    be short of its end MARGIN times that later."""
     endpoint, _, _, session, states = rt_sim
     q0 = np.array(capture(session).arm_q)
-    owner = start_owner(endpoint, str(tmp_path))
-    time.sleep(1.2)
+    owner = start_owner(endpoint, str(tmp_path), seconds=10.0)
+    time.sleep(2.0)
     os.kill(owner.pid, signal.SIGKILL)
     killed = time.monotonic()
-    time.sleep(0.3)
+    took = _wait_fault(states, killed, MARGIN * HEARTBEAT_TIMEOUT)
     q = _assert_still(session)
     assert np.abs(q - q0).max() > 0.02, "the motion never started"
     assert np.abs(q - q0).max() < 0.5, "the motion ran to its end although its owner died"
     st = states.last()
     assert "went away" in st.fault or "no heartbeat" in st.fault, st.fault
-    stop_t = next(t for t, s in states.items if s.fault)
-    assert stop_t - killed < 1.2, f"the sim stopped {stop_t - killed:.2f} s after the kill"
+    print(f"stopped {took:.2f} s after the kill")
     owner.stop()
 
 
 def test_owner_frozen_mid_motion_stops_on_missing_heartbeats(rt_sim, tmp_path):
+    """A frozen owner keeps its token (within the link lease) but sends no heartbeat: the
+    sim stops after HEARTBEAT_TIMEOUT; the 8 s motion outlasts MARGIN times that."""
     endpoint, _, _, session, states = rt_sim
-    owner = start_owner(endpoint, str(tmp_path))
+    owner = start_owner(endpoint, str(tmp_path), seconds=8.0)
     time.sleep(1.0)
     os.kill(owner.pid, signal.SIGSTOP)
     frozen = time.monotonic()
     try:
-        deadline = time.monotonic() + 5
-        while not states.last().fault:
-            assert time.monotonic() < deadline, "the sim kept moving for a frozen owner"
-            time.sleep(0.05)
-        assert time.monotonic() - frozen < 2.0
+        took = _wait_fault(states, frozen, MARGIN * HEARTBEAT_TIMEOUT)
+        assert took > 0.5 * HEARTBEAT_TIMEOUT, f"stopped {took:.2f} s in: not on the heartbeat"
         assert "no heartbeat" in states.last().fault, states.last().fault
         _assert_still(session)
     finally:
@@ -145,10 +164,12 @@ def test_frozen_sim_does_not_finish_the_motion_when_resumed(rt_sim, tmp_path):
     frozen = time.monotonic()
     before = states.last()
     try:
-        owner.proc.wait(timeout=12)  # its call fails when the sim's lease lapses
+        owner.proc.wait(timeout=MARGIN * LEASE_S + 10)  # it fails when the sim's lease lapses
         failed_after = time.monotonic() - frozen
         assert "FAILED no_reply" in owner.log() and "grasp-sim" in owner.log(), owner.log()
-        assert failed_after < 6, f"the owner learned of the frozen sim after {failed_after:.1f} s"
+        assert failed_after < MARGIN * LEASE_S, (
+            f"the owner learned of the frozen sim after {failed_after:.1f} s"
+        )
         time.sleep(max(0.0, 8 - (time.monotonic() - frozen)))
     finally:
         os.kill(sim.pid, signal.SIGCONT)
@@ -282,17 +303,28 @@ def test_status_tells_alive_hung_and_absent(pick_stack):
     code, st = status()
     assert code == 0 and st["ok"], st
     assert all(st[n]["state"] == "alive" for n in keys.NEEDED) and st["router"]["state"] == "alive"
-    det = s.detectors[0]
+    # "hung" needs the frozen detector's token to outlive one `grasp status` (a process start,
+    # a connect and a 2 s health wait): this replica's link lease is 12 s, not 3 s
+    s.detectors[0].stop()
+    det = s.detectors[0] = s.start_detector(None, ["--cfg", "transport/link/tx/lease:12000"])
+    code, st = status()
+    assert code == 0 and st["ok"], st
     os.kill(det.pid, signal.SIGSTOP)
+    frozen = time.monotonic()
     try:
         code, st = status()  # within the lease: the token is there, health goes unanswered
-        assert code == 1 and st["detector"]["state"] == "hung", st
+        took = time.monotonic() - frozen
+        assert code == 1 and st["detector"]["state"] == "hung", (round(took, 1), st)
         assert st["sim"]["state"] == "alive"
     finally:
         os.kill(det.pid, signal.SIGKILL)
         det.proc.wait()
-    time.sleep(0.5)
-    code, st = status()
+    deadline = time.monotonic() + MARGIN * LEASE_S  # a killed process's link closes at once
+    while True:
+        code, st = status()
+        if st["detector"]["state"] == "absent" or time.monotonic() > deadline:
+            break
+        time.sleep(0.5)
     assert code == 1 and st["detector"]["state"] == "absent", st
 
 

@@ -72,29 +72,87 @@ def test_object_out_of_reach_is_refused_without_motion(stack):
     )
 
 
-def test_a_cylinder_missed_from_the_observation_pose_is_found_by_looking_again(stack):
-    """Scene 130028 (two fingers): the shipped detector with one view (``--tta none``) does
-    not see this cylinder from the observation pose; the look over a workspace quarter does,
-    and the pick succeeds.
+class TruthDetector:
+    """A detector of the search test's own, served on the bus: boxes from the sim's ground
+    truth (each object's bounding box projected through the request's camera), the target
+    withheld from the first ``withhold`` requests, so the planner must look again whatever
+    the served weights see."""
 
-    (Found by `grasp bench pick --seed 130000` with one view. The served default, three
-    views, sees it at once, as it saw every object of the 1,200 picks of seed 210000; the
-    planner's search is the same whichever detector answers, so the test serves the one that
-    misses. With new detector weights the first look may see it, and then this scene must be
-    replaced by another such miss from the bench's ``looked_again`` list.)
+    def __init__(self, session, target: str, withhold: int = 1) -> None:
+        from grasp_bus import limits
+        from grasp_bus.messages import DetectRequest
+        from grasp_runtime.server import Handler, Service
+
+        self.session, self.target, self.withhold = session, target, withhold
+        self.replies: list[list[str]] = []  # the labels answered, request by request
+        limit = limits.request_limit("detector", "detect")
+        handlers = {"detect": Handler(DetectRequest, self.detect, max_payload=limit)}
+        self.service = Service(session, "detector", handlers)
+
+    @staticmethod
+    def corners(o) -> np.ndarray:
+        """The 8 corners of an object's bounding box in the world (sizes as TruthReply has)."""
+        if o.kind == "cylinder":
+            half = [o.size[0], o.size[0], o.size[1] / 2]
+        elif o.kind == "toroid":
+            half = [o.size[0] + o.size[1]] * 2 + [o.size[1]]
+        else:
+            half = [v / 2 for v in o.size[:3]]
+        c, s_ = np.cos(o.yaw), np.sin(o.yaw)
+        rot = np.array([[c, -s_, 0.0], [s_, c, 0.0], [0.0, 0.0, 1.0]])
+        signs = np.array([[x, y, z] for x in (-1, 1) for y in (-1, 1) for z in (-1, 1)])
+        return np.asarray(o.position) + (signs * half) @ rot.T
+
+    def detect(self, req):
+        from grasp_bus.messages import Detection, DetectReply, TruthReply
+        from grasp_planner.camera import world_to_pixel
+
+        if req.camera is None:
+            raise BusError(ErrorCode.BAD_REQUEST, "the truth detector needs the camera")
+        cam = req.camera
+        truth = call(self.session, keys.SIM_TRUTH, None, TruthReply, timeout=5)
+        dets = []
+        for o in truth.objects:
+            if o.kind != o.name or (o.name == self.target and len(self.replies) < self.withhold):
+                continue  # a distractor, or the target withheld
+            try:
+                uv = np.array([world_to_pixel(cam, p) for p in self.corners(o)])
+                u0, v0 = world_to_pixel(cam, np.asarray(o.position))
+            except ValueError:  # behind the camera
+                continue
+            if not (0 <= u0 < cam.width and 0 <= v0 < cam.height):
+                continue
+            lo = np.maximum(uv.min(axis=0), 0.0)
+            hi = np.minimum(uv.max(axis=0), [cam.width, cam.height])
+            box = [float(lo[0]), float(lo[1]), float(hi[0]), float(hi[1])]
+            dets.append(Detection(label=o.name, score=0.99, box=box))
+        self.replies.append([d.label for d in dets])
+        return DetectReply(detections=dets, model="truth-test", seq=req.seq)
+
+    def close(self) -> None:
+        self.service.close()
+
+
+def test_a_target_missed_from_the_observation_pose_is_found_by_looking_again(stack):
+    """The planner's search (grasp_planner.search): the test's own detector answers from the
+    sim's ground truth but withholds the cylinder from the first look, so the first frame
+    shows no cylinder; the planner looks over the workspace quarters, finds it, and picks it.
     """
     stack.detector.stop()
-    stack.detector = stack.start_detector(DETECTOR, ["--tta", "none"])
+    truth = TruthDetector(stack.open(), "cylinder")
     try:
         stack.reset(130028, gripper="two")
         res = stack.pick("cylinder", place_back=False)
         assert res.success, _explain(res)
-        assert not res.models["detector"].endswith("+flips"), res.models  # one view
+        assert res.models["detector"] == "truth-test", res.models
+        assert "cylinder" not in truth.replies[0], truth.replies  # withheld from the first look
+        look = next(i for i, labels in enumerate(truth.replies) if "cylinder" in labels) + 1
         detect = next(st for st in res.stages if st.name == "detect")
-        assert "found on look" in detect.detail and "workspace quarter" in detect.detail
+        assert f"found on look {look}, over the workspace quarter" in detect.detail, detect
         assert stack.lifted("cylinder") > 0.05
     finally:
-        stack.detector.stop()
+        truth.close()
+        truth.session.close()
         stack.detector = stack.start_detector(DETECTOR)
 
 

@@ -1,12 +1,15 @@
 """Property-based tests (hypothesis) of every resource of every service, over a real bus.
 
-A real router and real sim, detector (classic), angle and planner processes; every case is a
-payload that is invalid by construction (arbitrary bytes, wrong types, missing and extra
-fields, non-finite numbers, wrong image sizes and encodings, huge sizes, broken leases, bad
-checkpoints, unknown resources and versions). Each must end in an error reply with a
-service-side code, never a timeout, zero replies, ``internal`` or a successful reply; the
-service must keep serving (its ``health`` answers after every case) and no motion may move
-the arm.
+A real router and real sim, detector (the served one: Faster R-CNN with its verifiers),
+angle and planner processes; every resource each of them serves is a target (a test asks
+each service for its resources and fails on one the targets leave out). Every case is a
+payload of contract v3 that is invalid by construction (arbitrary bytes, wrong types,
+missing and extra fields, non-finite numbers, wrong image sizes and encodings, cameras that
+cannot have taken the image, boxes outside it, huge sizes, broken leases, checkpoint bytes
+that are not a checkpoint of that input, unknown resources and versions). Each must end in
+an error reply with a service-side code, never a timeout, zero replies, ``internal`` or a
+successful reply; the service must keep serving (its ``health`` answers after every case)
+and no motion may move the arm.
 
 The CI share is ``--cases`` (default 300) spread over the resources; a long run is
 ``pytest tests/test_properties.py --cases 10000 -s``. The summary is one JSON line on stdout.
@@ -20,6 +23,7 @@ import json
 import math
 import os
 import pickle
+import re
 import time
 from collections import Counter, defaultdict
 from concurrent.futures import ThreadPoolExecutor
@@ -37,6 +41,7 @@ from hypothesis import strategies as st
 from grasp_bus import keys, limits
 from grasp_bus import messages as m
 from grasp_bus.errors import BusError, ErrorCode
+from grasp_bus.messages.perception import MAX_CAMERA_HEIGHT
 from grasp_ops.testing import start_router, start_service
 from grasp_runtime.client import call, call_retry
 from grasp_runtime.config import make_config
@@ -67,11 +72,13 @@ TARGETS = [
     ("sim", "truth", m.TruthRequest, 0.5),
     ("sim", "trace", m.TraceRequest, 0.5),
     ("sim", "stop", m.StopRequest, 0.5),
+    ("sim", "state", m.StateRequest, 0.5),
     ("sim", "health", m.HealthRequest, 0.5),
-    ("detector", "detect", m.DetectRequest, 2.0),
+    ("detector", "detect", m.DetectRequest, 3.0),
     ("detector", "health", m.HealthRequest, 0.5),
-    ("angle", "estimate", m.AngleRequest, 2.0),
-    ("angle", "reload", m.ReloadRequest, 1.0),
+    ("angle", "estimate", m.AngleRequest, 2.5),
+    ("angle", "reload", m.ReloadRequest, 1.5),
+    ("angle", "weights", m.WeightsRequest, 0.5),
     ("angle", "health", m.HealthRequest, 0.5),
     ("planner", "grasp", m.GraspRequest, 1.25),
     ("planner", "health", m.HealthRequest, 0.5),
@@ -153,12 +160,36 @@ def _weights_dir() -> Path:
     return Path(next(iter(spec.submodule_search_locations))) / "weights"
 
 
+class _Run:
+    """A pickle that would run a callable when loaded: ``weights_only`` must refuse it."""
+
+    def __reduce__(self):
+        return (os.getpid, ())
+
+
+def bad_checkpoints(weights: Path) -> list[tuple[str, bytes, str]]:
+    """(kind, checkpoint bytes, input) that a reload must refuse: not a checkpoint, not one
+    of that input, or code to run."""
+    rgb, binary = ((weights / f"angle_{i}.pt").read_bytes() for i in ("rgb", "binary"))
+    junk = {
+        "random": np.random.default_rng(1).bytes(4096),
+        "zeros": bytes(1024),
+        "pickle_not_a_checkpoint": pickle.dumps({"format": "nope", "input": "rgb"}),
+        "pickle_runs_code": pickle.dumps(_Run()),
+        "pickle_list": pickle.dumps([1, 2, 3]),
+        "truncated": rgb[: len(rgb) // 2],
+        "zip_header_only": rgb[:64],
+    }
+    out = [(k, b, i) for k, b in junk.items() for i in m.INPUTS]
+    return out + [("other_input", binary, "rgb"), ("other_input", rgb, "binary")]
+
+
 class PropStack:
     """A router and the four services, each process stopped by pid; a client session."""
 
     SPECS = [
         ("grasp_sim.main", "sim", ["--rate", "5", "--pace", "fast"]),
-        ("grasp_detector.main", "detector", ["--model", "classic", "--no-stream"]),
+        ("grasp_detector.main", "detector", []),  # the served default: Faster R-CNN, verified
         ("grasp_angle.main", "angle", []),
         ("grasp_planner.main", "planner", ["--detect-timeout", "3"]),
     ]
@@ -190,16 +221,9 @@ class PropStack:
 
     def _context(self) -> dict:
         desc = call_retry(self.session, keys.SIM_ROBOT, None, m.RobotDescription, timeout=10)
-        frame = call_retry(self.session, keys.SIM_CAPTURE, m.CaptureRequest(), m.Frame)
-        weights = _weights_dir()
-        bad = self.tmp / "bad"
-        bad.mkdir()
-        (bad / "random.pt").write_bytes(np.random.default_rng(1).bytes(4096))
-        (bad / "empty.pt").write_bytes(b"")
-        (bad / "pickle.pt").write_bytes(pickle.dumps({"format": "nope", "input": "rgb"}))
-        ckpt = (weights / "angle_rgb.pt").read_bytes()
-        (bad / "truncated.pt").write_bytes(ckpt[: len(ckpt) // 2])
-        (bad / "adir.pt").mkdir()
+        frame = self.ctx_frame = call_retry(
+            self.session, keys.SIM_CAPTURE, m.CaptureRequest(), m.Frame
+        )
         named = set(m.OBJECT_NAMES) | {o.name for o in desc.objects}
         named |= set(desc.distractors)
         ctx = {
@@ -212,29 +236,18 @@ class PropStack:
             "grippers": [g.name for g in desc.grippers],
             "named_objects": named,
             "owner": self.owner,
-            "missing_dir": str(self.tmp / "missing"),
-            # (path, input) pairs that exist but must be refused
-            "bad_checkpoints": [(str(p), "rgb") for p in sorted(bad.iterdir())]
-            + [(str(p), "binary") for p in sorted(bad.iterdir())]
-            + [
-                (str(weights / "angle_binary.pt"), "rgb"),
-                (str(weights / "angle_rgb.pt"), "binary"),
-                (str(weights), "rgb"),
-                ("/dev/null", "rgb"),
-                ("/", "binary"),
-            ],
+            "frame": frame,
+            "bad_checkpoints": bad_checkpoints(_weights_dir()),
         }
         ctx["models"] = self.angle_models()
         ctx["state"] = self.robot_state()
         return ctx
 
     def angle_models(self) -> dict[str, str]:
-        rgb = m.Image.from_array(np.full((50, 50, 3), 90, np.uint8))
-        mask = np.zeros((50, 50), np.uint8)
-        mask[15:35, 10:40] = 255
+        """The model serving each input, read by a valid estimate on a frame of the sim."""
         out = {}
-        for kind, img in (("rgb", rgb), ("binary", m.Image.from_array(mask))):
-            req = m.AngleRequest(image=img, input=kind)
+        for kind in m.INPUTS:
+            req = m.AngleRequest(image=self.ctx_frame.image, box=[80, 80, 140, 140], input=kind)
             out[kind] = call_retry(self.session, keys.ANGLE_ESTIMATE, req, m.AngleReply).model
         return out
 
@@ -697,13 +710,75 @@ def image_corruptions(ctx_size: tuple[int, int], base: st.SearchStrategy, field=
     ]
 
 
+def camera_corruptions(base: st.SearchStrategy) -> list[st.SearchStrategy]:
+    """Cameras that cannot have taken a 224x224 frame of the table (check_camera_for)."""
+
+    def cam(strategy):
+        return st.tuples(base, strategy).map(
+            lambda t: {**t[0], "camera": {**t[0]["camera"], **t[1]}}
+        )
+
+    finite = {"allow_nan": False, "allow_infinity": False}
+    below_or_above = st.floats(max_value=0.0, **finite) | st.floats(
+        min_value=MAX_CAMERA_HEIGHT, exclude_min=True, **finite
+    )
+    coords = st.floats(-1e6, 1e6)
+    return [
+        dicts(
+            "camera_size_mismatch",
+            cam(
+                st.tuples(st.integers(1, 4096), st.integers(1, 4096))
+                .filter(lambda s: s != (224, 224))
+                .map(lambda s: {"width": s[0], "height": s[1]})
+            ),
+        ),
+        dicts(
+            "camera_focal_not_positive",
+            cam(
+                st.tuples(st.floats(-1e6, 0.0), st.booleans()).map(
+                    lambda t: {"fx": t[0]} if t[1] else {"fy": t[0]}
+                )
+            ),
+        ),
+        dicts(
+            "camera_height_range",
+            cam(below_or_above.map(lambda z: {"position": [0.1, 0.0, z]})),
+        ),
+        dicts(
+            "camera_position_length",
+            cam(
+                st.lists(coords, max_size=6)
+                .filter(lambda v: len(v) != 3)
+                .map(lambda v: {"position": v})
+            ),
+        ),
+        dicts(
+            "camera_rotation_length",
+            cam(
+                st.lists(coords, max_size=12)
+                .filter(lambda v: len(v) != 9)
+                .map(lambda v: {"rotation": v})
+            ),
+        ),
+    ]
+
+
 def detect_cases(ctx: dict) -> tuple[list, list]:
     typ = m.DetectRequest
+    camera = msgspec.to_builtins(ctx["frame"].camera)
     base = st.builds(
-        lambda stamp, seq: {"image": {**rgb_image(224, 224), "stamp": stamp}, "seq": seq},
+        lambda stamp, seq, extra: {
+            "image": {**rgb_image(224, 224), "stamp": stamp},
+            "seq": seq,
+            **extra,
+        },
         st.floats(0, 2e9),
         st.integers(0, 2**31),
+        st.fixed_dictionaries(
+            {}, optional={"camera": st.just(camera), "min_score": st.floats(0.0, 1.0)}
+        ),
     )
+    with_camera = base.map(lambda d: {**d, "camera": camera})
     not224 = st.tuples(st.integers(1, 300), st.integers(1, 300)).filter(lambda s: s != (224, 224))
 
     def img(strategy):
@@ -745,140 +820,117 @@ def detect_cases(ctx: dict) -> tuple[list, list]:
                 )
             ),
         ),
+        dicts(
+            "min_score_range",
+            st.tuples(base, outside(0.0, 1.0)).map(lambda t: {**t[0], "min_score": t[1]}),
+        ),
+        *camera_corruptions(with_camera),
         *image_corruptions((224, 224), base),
     ]
     explicit = [
         (kind, enc({"image": image_dict(224, 224, "jpeg", patch_sof(JPEG224, *size))}))
         for kind, size in (("jpeg_over_pixel_cap", OVER_CAP), ("jpeg_bomb", BOMB))
+    ] + [
+        ("nonfinite:camera", enc({"image": rgb_image(224, 224), "camera": {**camera, k: v}}))
+        for k in ("fx", "cy")
+        for v in NONFINITE
     ]
     return generic(typ, base, limits.request_limit("detector", "detect")) + specific, explicit
 
 
 def estimate_cases(ctx: dict) -> tuple[list, list]:
+    """AngleRequest v3: the frame and the detector's box; the service cuts the crop."""
     typ = m.AngleRequest
-    mask = np.zeros((50, 50), np.uint8)
-    mask[15:35, 10:40] = 255
-    rgb_base = st.floats(0, 2e9).map(
-        lambda s: {"image": {**rgb_image(50, 50, 90), "stamp": s}, "input": "rgb"}
+    frame = msgspec.to_builtins(ctx["frame"].image)
+    w, h = frame["width"], frame["height"]
+    box = st.tuples(
+        st.floats(0, w - 30), st.floats(0, h - 30), st.floats(20, 60), st.floats(20, 60)
+    ).map(lambda t: [t[0], t[1], min(w, t[0] + t[2]), min(h, t[1] + t[3])])
+    base = st.fixed_dictionaries(
+        {"image": st.just(frame), "box": box},
+        optional={"input": st.sampled_from(m.INPUTS), "want_crop": st.booleans()},
     )
-    bin_base = st.floats(0, 2e9).map(
-        lambda s: {"image": image_dict(50, 50, "mono8", mask.tobytes(), s), "input": "binary"}
+
+    def with_(field, strategy):
+        return st.tuples(base, strategy).map(lambda t: {**t[0], field: t[1]})
+
+    coord = st.floats(-1e4, 1e4)
+    degenerate = st.tuples(coord, coord, coord, coord).filter(
+        lambda b: not (b[0] < b[2] and b[1] < b[3])
     )
-    base = rgb_base | bin_base
-
-    def non_square(s):
-        w, h = s
-        return abs(w - h) > max(1, 0.05 * max(w, h))
-
-    side_bad = st.integers(1, 15) | st.integers(513, 560)
-
-    def with_image(inp: str, strategy):
-        return strategy.map(lambda i: {"image": i, "input": inp})
-
-    mono = st.integers(16, 200).map(lambda s: image_dict(s, s, "mono8", b"\xff" * (s * s)))
+    outside_image = st.tuples(st.floats(1, 100), st.floats(1, 100), st.integers(0, 3)).map(
+        lambda t: [
+            [-t[0] - t[1], 10.0, -t[0], 50.0],  # left of the image
+            [10.0, -t[0] - t[1], 50.0, -t[0]],  # above it
+            [w + t[0], 10.0, w + t[0] + t[1], 50.0],  # right of it
+            [10.0, h + t[0], 50.0, h + t[0] + t[1]],  # below it
+        ][t[2]]
+    )
     specific = [
+        dicts("input_unknown", with_("input", not_in(m.INPUTS))),
         dicts(
-            "input_unknown",
-            st.tuples(base, not_in(["rgb", "binary"])).map(lambda t: {**t[0], "input": t[1]}),
+            "box_wrong_length",
+            with_("box", st.lists(st.floats(0, 200), max_size=8).filter(lambda b: len(b) != 4)),
         ),
-        dicts(
-            "binary_given_rgb8",
-            with_image("binary", st.integers(16, 200).map(lambda s: rgb_image(s, s))),
-        ),
-        dicts(
-            "binary_given_jpeg", with_image("binary", st.just(image_dict(50, 50, "jpeg", JPEG50)))
-        ),
-        dicts("rgb_given_mono8", with_image("rgb", mono)),
-        dicts(
-            "side_out_of_range",
-            st.tuples(side_bad, st.booleans()).map(
-                lambda t: (
-                    {"image": rgb_image(t[0], t[0]), "input": "rgb"}
-                    if t[1]
-                    else {
-                        "image": image_dict(t[0], t[0], "mono8", b"\xff" * t[0] ** 2),
-                        "input": "binary",
-                    }
-                )
-            ),
-        ),
-        dicts(
-            "not_square",
-            st.tuples(st.integers(16, 400), st.integers(16, 400))
-            .filter(non_square)
-            .map(lambda s: {"image": rgb_image(*s), "input": "rgb"}),
-        ),
-        dicts(
-            "binary_all_zero",
-            with_image(
-                "binary",
-                st.integers(16, 512).map(lambda s: image_dict(s, s, "mono8", bytes(s * s))),
-            ),
-        ),
+        dicts("box_degenerate", with_("box", degenerate.map(list))),
+        dicts("box_outside_image", with_("box", outside_image)),
         dicts(
             "rgb8_wrong_byte_count",
-            st.integers(0, 20_000)
-            .filter(lambda n: n != 50 * 50 * 3)
-            .map(lambda n: {"image": image_dict(50, 50, "rgb8", b"\x07" * n)}),
-        ),
-        dicts(
-            "jpeg_decodes_wrong_size",
-            st.tuples(st.integers(1, 200), st.integers(1, 200))
-            .filter(lambda s: s != (50, 50))
-            .map(
-                lambda s: {
-                    "image": image_dict(
-                        50, 50, "jpeg", jpeg(np.full((s[1], s[0], 3), 60, np.uint8))
-                    )
-                }
+            with_(
+                "image",
+                st.integers(0, 200_000)
+                .filter(lambda n: n != w * h * 3)
+                .map(lambda n: image_dict(w, h, "rgb8", b"\x07" * n)),
             ),
         ),
         dicts(
             "jpeg_header_size",
-            SOF_SIZE.filter(lambda s: s != (50, 50)).map(
-                lambda s: {"image": image_dict(50, 50, "jpeg", patch_sof(JPEG50, *s))}
+            with_(
+                "image",
+                SOF_SIZE.filter(lambda s: s != (w, h)).map(
+                    lambda s: image_dict(w, h, "jpeg", patch_sof(JPEG224, *s))
+                ),
             ),
         ),
-        *image_corruptions((50, 50), rgb_base),
+        *image_corruptions((224, 224), base),
     ]
+    good = {"image": frame, "box": [80.0, 80.0, 140.0, 140.0]}
     explicit = [
-        (kind, enc({"image": image_dict(50, 50, "jpeg", patch_sof(JPEG50, *size))}))
+        (kind, enc({**good, "image": image_dict(224, 224, "jpeg", patch_sof(JPEG224, *size))}))
         for kind, size in (("jpeg_over_pixel_cap", OVER_CAP), ("jpeg_bomb", BOMB))
-    ]
+    ] + [("nonfinite:box", enc({**good, "box": [80.0, v, 140.0, 140.0]})) for v in NONFINITE]
     return generic(typ, base, limits.request_limit("angle", "estimate")) + specific, explicit
 
 
 def reload_cases(ctx: dict) -> tuple[list, list]:
+    """ReloadRequest v3: the checkpoint's bytes travel in the request."""
     typ = m.ReloadRequest
-    inputs = st.sampled_from(["rgb", "binary"])
-    missing = st.tuples(KEY_TEXT, inputs).map(
-        lambda t: {"path": f"{ctx['missing_dir']}/{t[0]}.pt", "input": t[1]}
-    )
-    any_path = st.tuples(st.text(min_size=1, max_size=300), inputs).filter(
-        lambda t: t[0].strip() and not _is_file(t[0])
-    )
+    bad = st.sampled_from(ctx["bad_checkpoints"]).map(lambda t: {"checkpoint": t[1], "input": t[2]})
+    inputs = st.sampled_from(m.INPUTS)
     specific = [
-        dicts("path_missing", missing),
-        dicts("path_arbitrary", any_path.map(lambda t: {"path": t[0], "input": t[1]})),
-        dicts("path_blank", st.text(alphabet=" \t\r\n", max_size=5).map(lambda p: {"path": p})),
+        dicts("bad_checkpoint", bad),
+        dicts("checkpoint_empty", inputs.map(lambda i: {"checkpoint": b"", "input": i})),
         dicts(
-            "bad_checkpoint",
-            st.sampled_from(ctx["bad_checkpoints"]).map(lambda t: {"path": t[0], "input": t[1]}),
+            "checkpoint_over_limit",
+            st.integers(1, 8192).map(lambda n: {"checkpoint": b"\x00" * (m.MAX_CHECKPOINT + n)}),
         ),
         dicts(
             "input_unknown",
-            st.tuples(missing, not_in(["rgb", "binary"])).map(lambda t: {**t[0], "input": t[1]}),
+            st.tuples(bad, not_in(m.INPUTS)).map(lambda t: {**t[0], "input": t[1]}),
         ),
     ]
-    explicit = [("bad_checkpoint", enc({"path": p, "input": i})) for p, i in ctx["bad_checkpoints"]]
-    return generic(typ, missing, limits.request_limit("angle", "reload")) + specific, explicit
+    explicit = [
+        (f"bad_checkpoint:{k}", enc({"checkpoint": b, "input": i}))
+        for k, b, i in ctx["bad_checkpoints"]
+    ]
+    return generic(typ, bad, limits.request_limit("angle", "reload")) + specific, explicit
 
 
-def _is_file(path: str) -> bool:
-    try:
-        return os.path.isfile(path)
-    except (OSError, ValueError):
-        return False
+def weights_cases(ctx: dict) -> tuple[list, list]:
+    typ = m.WeightsRequest
+    base = st.sampled_from([{}, *({"input": i} for i in m.INPUTS)])
+    specific = [dicts("input_unknown", not_in(m.INPUTS).map(lambda i: {"input": i}))]
+    return generic(typ, base, limits.request_limit("angle", "weights")) + specific, []
 
 
 def grasp_cases(ctx: dict) -> tuple[list, list]:
@@ -1147,9 +1199,11 @@ BUILDERS = {
     ("sim", "truth"): empty_cases(m.TruthRequest, "sim", "truth"),
     ("sim", "trace"): empty_cases(m.TraceRequest, "sim", "trace"),
     ("sim", "stop"): empty_cases(m.StopRequest, "sim", "stop"),
+    ("sim", "state"): empty_cases(m.StateRequest, "sim", "state"),
     ("detector", "detect"): detect_cases,
     ("angle", "estimate"): estimate_cases,
     ("angle", "reload"): reload_cases,
+    ("angle", "weights"): weights_cases,
     ("planner", "grasp"): grasp_cases,
     **{(svc, "health"): empty_cases(m.HealthRequest, svc, "health") for svc in RESOURCES},
     **{(svc, UNKNOWN): unknown_cases(svc) for svc in RESOURCES},
@@ -1157,6 +1211,17 @@ BUILDERS = {
 
 
 # --- the tests --------------------------------------------------------------------------
+
+
+def test_the_targets_are_every_resource_of_every_service(stack):
+    """Each service names its resources when asked for one it lacks: all must be targets."""
+    for svc in RESOURCES:
+        with pytest.raises(BusError) as e:
+            call(stack.session, keys.key(svc, "zz-none"), None, msgspec.Raw, timeout=CALL_TIMEOUT)
+        assert e.value.code == ErrorCode.UNKNOWN_RESOURCE, e.value
+        served = re.search(r"\(known: (.*)\)", e.value.message)
+        assert served, e.value.message
+        assert set(served.group(1).split(", ")) == set(RESOURCES[svc]), (svc, e.value.message)
 
 
 def test_resource_rejects_invalid_payloads(stack, target):
