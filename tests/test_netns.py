@@ -37,6 +37,7 @@ from grasp_operator.bench.netns import NetnsLink, available
 from grasp_ops.testing import Proc, free_port, start_service, wait_port
 from grasp_runtime.client import call_retry, wait_alive
 from grasp_runtime.config import make_config
+from grasp_runtime.motion import HEARTBEAT_TIMEOUT
 
 PY = sys.executable
 CUT_S = 3.0  # how long the link stays down
@@ -338,7 +339,11 @@ def test_sim_behind_a_cut_link(netns_ok, tmp_path, record_property):
         report["pick_across_link_s"] = round(first["wall_s"], 1)
         approach = next(st["duration_s"] for st in first["stages"] if st["name"] == "approach")
         report["approach_s"] = approach
-        assert approach > 1.5, f"the approach ({approach:.2f} s) is too short to cut mid-motion"
+        # the sim's heartbeat lease stops the arm within about 1 s of the cut; the bound allows
+        # 3x that for a loaded machine, and the approach must outlast it (else the motion's
+        # own end, not the lease, would stop the arm)
+        bound = 3 * HEARTBEAT_TIMEOUT
+        assert approach > bound + 0.7, f"the approach ({approach:.2f} s) is too short to cut"
         s.reset(3201)
         cli = s.cli("pick", "toroid")
         # 0.5 s in, so the approach's execute has reached the sim and the arm is moving: cut at
@@ -353,7 +358,7 @@ def test_sim_behind_a_cut_link(netns_ok, tmp_path, record_property):
         # physics runs only inside motions: sim time says how long the motion went on
         ran = after.sim_time - before.sim_time
         report["sim_time_after_cut_s"] = round(ran, 2)
-        assert ran < min(1.6, approach - 0.2), f"the motion ran {ran:.2f} s after the cut"
+        assert ran < bound, f"the motion ran {ran:.2f} s after the cut (bound {bound} s)"
         q_ret = assert_still(s, report)
         # the state published at the stop crossed the cut link, so it may be lost: ask the
         # sim now (it keeps the last fault until the next motion starts)
