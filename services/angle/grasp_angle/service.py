@@ -1,5 +1,8 @@
 """grasp-angle on the bus: estimate (frame and box in, angle out), reload, weights (as bytes).
 
+Every reload is audited (grasp_runtime.audit: the checkpoint's sha256 and who asked), and
+``audit`` returns the last ones.
+
 The service cuts its own crop: the paper's square-padded crop around the detector's box
 (grasp_robotics.crops.square_crop, binarized for the binary model), resized to the network's
 50x50 input, so no caller crops and every caller feeds the network the same way.
@@ -15,6 +18,7 @@ from __future__ import annotations
 import hashlib
 import logging
 import threading
+import uuid
 
 import numpy as np
 import zenoh
@@ -32,6 +36,7 @@ from grasp_bus.errors import BusError, ErrorCode
 from grasp_bus.messages import (
     AngleReply,
     AngleRequest,
+    AuditRequest,
     Image,
     ReloadReply,
     ReloadRequest,
@@ -40,6 +45,7 @@ from grasp_bus.messages import (
 )
 from grasp_robotics.crops import MARGIN, binarize, square_crop
 from grasp_robotics.images import image_to_array
+from grasp_runtime.audit import AuditLog
 from grasp_runtime.server import Handler, Service
 
 log = logging.getLogger("grasp-angle")
@@ -50,6 +56,13 @@ ENCODINGS = {"rgb": ("rgb8", "jpeg"), "binary": ("rgb8", "jpeg", "mono8")}
 
 def _bad(msg: str) -> BusError:
     return BusError(ErrorCode.BAD_REQUEST, msg)
+
+
+def reload_audit(req: ReloadRequest) -> tuple[str, list[str]]:
+    """What the audit says of a reload: the kind, the checkpoint's size and sha256; who asks."""
+    sha = hashlib.sha256(req.checkpoint).hexdigest()
+    detail = f"{req.input} model, {len(req.checkpoint)} bytes, sha256 {sha}"
+    return detail, [req.caller] if req.caller else []
 
 
 def whole_image_box(width: int, height: int) -> list[float]:
@@ -159,7 +172,7 @@ class AngleEstimator:
 
 
 class AngleService:
-    """Serve an AngleEstimator under grasp/angle/v3/ (estimate, reload, weights)."""
+    """Serve an AngleEstimator under grasp/angle/v3/ (estimate, reload, weights, audit)."""
 
     def __init__(
         self,
@@ -169,6 +182,8 @@ class AngleService:
         instance: str | None = None,
     ) -> None:
         self.estimator = estimator
+        self.instance = instance or uuid.uuid4().hex[:12]
+        self.audit = AuditLog(session, "angle", self.instance)  # every reload, and who asked
         self.service = Service(
             session,
             "angle",
@@ -180,18 +195,20 @@ class AngleService:
                 ),
                 "reload": Handler(
                     ReloadRequest,
-                    estimator.reload,
+                    self.audit.audited("reload", estimator.reload, reload_audit),
                     max_payload=limits.request_limit("angle", "reload"),
                 ),
                 "weights": Handler(WeightsRequest, estimator.weights, max_payload=1024),
+                "audit": Handler(AuditRequest, self.audit.on_query),
             },
             workers=workers,
-            instance=instance,
+            instance=self.instance,
         )
 
     def close(self) -> None:
         """Stop answering and withdraw the liveliness token."""
         self.service.close()
+        self.audit.close()
 
 
 def load_models(paths: dict[str, str]) -> dict[str, LoadedModel]:

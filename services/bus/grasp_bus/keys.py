@@ -99,6 +99,8 @@ SIM_GRIPPER = key("sim", "gripper")
 SIM_TRUTH = key("sim", "truth")
 SIM_STOP = key("sim", "stop")
 SIM_HEARTBEAT = key("sim", "heartbeat")  # the motion owner's deadman pulses (puts)
+# who moved the arm: AuditEntry puts as they happen, and a query for the last ones
+SIM_AUDIT = key("sim", "audit")
 
 # Detector
 DETECTOR_DETECT = key("detector", "detect")
@@ -108,6 +110,7 @@ DETECTOR_DETECTIONS = key("detector", "detections")
 ANGLE_ESTIMATE = key("angle", "estimate")
 ANGLE_RELOAD = key("angle", "reload")
 ANGLE_WEIGHTS = key("angle", "weights")  # the served checkpoint's bytes (fine-tuning)
+ANGLE_AUDIT = key("angle", "audit")  # who reloaded what: AuditEntry puts, and a query
 
 # Planner
 PLANNER_GRASP = key("planner", "grasp")
@@ -135,3 +138,6 @@ def tap(service: str, resource: str = "*") -> str:
 
 # Every service answers this (grasp_runtime.server); the supervisor and ``grasp status`` use it.
 HEALTH = "health"
+# The services that keep an audit (grasp_runtime.audit) and answer ``audit``; ``grasp audit``
+# asks every instance of each.
+AUDITED = ("sim", "angle")

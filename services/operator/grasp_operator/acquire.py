@@ -52,6 +52,7 @@ from grasp_bus.messages import (
     WeightsReply,
     WeightsRequest,
 )
+from grasp_operator.audit import who
 from grasp_robotics.crops import binarize, image_angle_deg
 from grasp_robotics.images import image_to_array
 from grasp_runtime.client import alive_instances, call, call_retry
@@ -348,7 +349,7 @@ def reload_everywhere(
     insts = [keys.instance_of(k) for k in alive_instances(session, "angle", timeout=2.0)]
     if not insts:
         raise BusError(ErrorCode.NO_REPLY, "no grasp-angle is on the bus to reload")
-    req = ReloadRequest(checkpoint=data, input=kind)
+    req = ReloadRequest(checkpoint=data, input=kind, caller=who("retrain-angle"))
     req.validate()  # an oversized checkpoint is refused here, with its size, not by the router
     out = {}
     for i in insts:

@@ -34,7 +34,7 @@ from grasp_bus.messages import (
     ResetRequest,
     SceneReply,
 )
-from grasp_operator import bench, certs, console, record, replay, report, view
+from grasp_operator import audit, bench, certs, console, record, replay, report, view
 from grasp_operator.acquire import (
     FINE_TUNE_LR,
     AcquireOptions,
@@ -61,7 +61,12 @@ def _exit_code(err: BusError) -> int:
 
 def cmd_reset(session: zenoh.Session, args: argparse.Namespace) -> dict:
     """A new scene from a seed."""
-    req = ResetRequest(seed=args.seed, gripper=args.gripper, distractors=args.distractors)
+    req = ResetRequest(
+        seed=args.seed,
+        gripper=args.gripper,
+        distractors=args.distractors,
+        caller=audit.who("reset"),
+    )
     rep = call_retry(session, keys.SIM_RESET, req, SceneReply, timeout=args.timeout)
     return {
         "seed": rep.seed,
@@ -255,7 +260,7 @@ def build_parser() -> argparse.ArgumentParser:
     k.add_argument("--no-refine", action="store_true", help="skip the second look from above")
     k.add_argument("--pick-timeout", type=float, default=120.0, help="seconds for the whole pick")
     _add_acquisition_parsers(sub)
-    for module in (bench, certs, console, record, replay, view, report):
+    for module in (bench, certs, console, record, replay, view, report, audit):
         module.add_parser(sub)
     for sp in sub.choices.values():  # `grasp pick toroid --json` works as well as `grasp --json`
         sp.add_argument(
@@ -360,6 +365,7 @@ COMMANDS: dict[str, Command] = {
     "replay": Command(replay.replay),
     "view": Command(view.view),
     "report": Command(report.report, session=False),
+    "audit": Command(audit.audit, show=audit.show),
 }
 
 

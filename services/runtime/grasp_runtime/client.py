@@ -146,6 +146,7 @@ def _query(
         timeout=timeout,
         consolidation=zenoh.ConsolidationMode.NONE,
         cancellation_token=cancel,
+        source_info=zenoh.SourceInfo(session.id, 0),  # who asks, for the services' audits
         # BLOCK (zenoh's default for queries): a dropped query would leave its caller waiting
         # for the whole timeout. A peer whose queue stays full is cut off after 1 s instead
         # (grasp_runtime.config), so a blocked router never stalls the others for long.

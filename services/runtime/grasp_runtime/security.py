@@ -81,7 +81,7 @@ ROLES: dict[str, Role] = {
     "router": Role(**_own("router")),
     "sim": Role(
         **_own("sim"),
-        publish=[keys.SIM_FRAME, keys.SIM_STATE, *_taps("sim")],
+        publish=[keys.SIM_FRAME, keys.SIM_STATE, keys.SIM_AUDIT, *_taps("sim")],
         subscribe=[keys.SIM_HEARTBEAT],
     ),
     "detector": Role(
@@ -89,7 +89,7 @@ ROLES: dict[str, Role] = {
         publish=[keys.DETECTOR_DETECTIONS, *_taps("detector")],
         subscribe=[keys.SIM_FRAME],
     ),
-    "angle": Role(**_own("angle"), publish=_taps("angle")),
+    "angle": Role(**_own("angle"), publish=[keys.ANGLE_AUDIT, *_taps("angle")]),
     "planner": Role(
         **_own("planner"),
         # only the planner moves the arm (execute, gripper) and sends its heartbeats
@@ -105,14 +105,19 @@ ROLES: dict[str, Role] = {
         call=space("planner")
         + res("sim", *SIM_READS, "reset", "stop")
         + res("detector", "detect")
-        + res("angle", "estimate", "reload", "weights"),
-        # and record: every tap, and the heartbeats
+        + res("angle", "estimate", "reload", "weights")
+        # and read the audits (only the sim and the angle service publish them)
+        + res("sim", "audit")
+        + res("angle", "audit"),
+        # and record: every tap, the audits, and the heartbeats
         subscribe=[
             keys.SIM_FRAME,
             keys.SIM_STATE,
             keys.DETECTOR_DETECTIONS,
             keys.PLANNER_PROGRESS,
             keys.SIM_HEARTBEAT,
+            keys.SIM_AUDIT,
+            keys.ANGLE_AUDIT,
             keys.tap("*"),
         ],
     ),

@@ -35,6 +35,21 @@ log = logging.getLogger(__name__)
 
 DEFAULT_MAX_PAYLOAD = limits.DEFAULT_REQUEST
 INSTANCE_FILE_ENV = "GRASP_INSTANCE_FILE"  # where a service writes "<name> <instance>" (images)
+_current = threading.local()  # the query each pool thread is answering (for the audit)
+
+
+def caller_session() -> str:
+    """The zenoh id of the session whose query this thread is answering ("" if it sent none).
+
+    It is the query's source_info, which the caller chooses (grasp_runtime.client sends its
+    own session's id): a record of what the caller said, not a proof (see grasp_runtime.audit).
+    """
+    return getattr(_current, "session", "")
+
+
+def _source_of(query: zenoh.Query) -> str:
+    info = query.source_info
+    return str(info.source_id.zid) if info is not None else ""
 
 
 @dataclass
@@ -174,6 +189,7 @@ class Service:
                     f"limit of {resource}",
                 )
             request = decode(payload, handler.request_type)
+            _current.session = _source_of(query)
             reply = handler.fn(request)
             publish.reply(query, reply)  # congestion control: the query's
             self._tap(resource, handler, payload, t0, reply=reply)

@@ -1,8 +1,11 @@
 """grasp-sim on the bus: streams frames and state, answers the robot and scene queries.
 
-Queries: robot, reset, capture, state, execute, gripper, truth, trace, stop (and health, as
-every service). ``trace`` returns the arm's joints at every control step of the last 60 s of
-motion, with wall-clock stamps: how fault tests read what the arm did after a failure.
+Queries: robot, reset, capture, state, execute, gripper, truth, trace, stop, audit (and
+health, as every service). ``trace`` returns the arm's joints at every control step of the
+last 60 s of motion, with wall-clock stamps: how fault tests read what the arm did after a
+failure.
+``audit`` returns the last execute, gripper, stop and reset requests with who sent them
+(grasp_runtime.audit; each is also put on grasp/sim/v3/audit as it ends).
 
 Motions (execute, gripper, stop, trace and their leases) are grasp_sim.control's; this module
 wires them, the renderer, the scene and the queries together.
@@ -31,6 +34,7 @@ import zenoh
 from grasp_bus import keys, limits
 from grasp_bus.errors import BusError, ErrorCode
 from grasp_bus.messages import (
+    AuditRequest,
     CameraModel,
     CaptureRequest,
     ExecuteRequest,
@@ -50,7 +54,9 @@ from grasp_bus.messages import (
     encode,
 )
 from grasp_runtime import publish
+from grasp_runtime.audit import AuditLog
 from grasp_runtime.server import Handler, Service
+from grasp_sim import audit
 from grasp_sim.control import CAPTURE_S, Motions
 from grasp_sim.render import FrameRenderer
 from grasp_sim.world import ARM_JOINTS, GRIPPERS, IMAGE_SIZE, OBJECT_CLASSES, World
@@ -103,19 +109,27 @@ class SimService:
         if not self._render_ready.wait(60) or self._render_error:
             raise RuntimeError(f"renderer failed to start: {self._render_error}")
         payload = limits.request_limit("sim", "execute")
+        self.audit = AuditLog(session, "sim", self.instance)
+        audited = self.audit.audited  # who moved the arm (grasp_sim.audit words each entry)
+        m = self.motions
         self.service = Service(
             session,
             "sim",
             {
                 "robot": Handler(TruthRequest, self.on_robot),
-                "reset": Handler(ResetRequest, self.on_reset),
+                "reset": Handler(ResetRequest, audited("reset", self.on_reset, audit.reset)),
                 "capture": Handler(CaptureRequest, self.on_capture),
-                "execute": Handler(ExecuteRequest, self.motions.on_execute, max_payload=payload),
-                "gripper": Handler(GripperRequest, self.motions.on_gripper),
+                "execute": Handler(
+                    ExecuteRequest,
+                    audited("execute", m.on_execute, audit.execute),
+                    max_payload=payload,
+                ),
+                "gripper": Handler(GripperRequest, audited("gripper", m.on_gripper, audit.gripper)),
                 "truth": Handler(TruthRequest, self.on_truth),
-                "trace": Handler(TraceRequest, self.motions.on_trace),
+                "trace": Handler(TraceRequest, m.on_trace),
                 "state": Handler(StateRequest, lambda _req: self.state()),
-                "stop": Handler(StopRequest, self.motions.on_stop),
+                "stop": Handler(StopRequest, audited("stop", m.on_stop, audit.stop)),
+                "audit": Handler(AuditRequest, self.audit.on_query),
             },
             instance=self.instance,
         )
@@ -311,3 +325,4 @@ class SimService:
         self._render_thread.join(timeout=5)
         self.frame_pub.undeclare()
         self.state_pub.undeclare()
+        self.audit.close()

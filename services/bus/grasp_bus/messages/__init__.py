@@ -4,10 +4,19 @@ Decoding checks types and field names, then each message's ``validate()`` checks
 cannot (image byte counts, finite numbers), so a bad payload becomes a clear error reply.
 New fields get defaults; a breaking change is a new key version (see grasp_bus.keys).
 
-The types live in modules by topic (core, image, robot, motion, perception, pick, health);
+The types live in modules by topic (core, image, robot, motion, perception, pick, health,
+audit);
 import them from here, ``grasp_bus.messages``, which re-exports every public name.
 """
 
+from grasp_bus.messages.audit import (
+    MAX_AUDIT,
+    MAX_CALLER,
+    AuditEntry,
+    AuditReply,
+    AuditRequest,
+    check_caller,
+)
 from grasp_bus.messages.core import (
     ARM_JOINT_NAMES,
     ENCODING_PREFIX,
@@ -166,4 +175,10 @@ __all__ = [
     "HealthReply",
     "ErrorReply",
     "Tap",
+    "MAX_AUDIT",
+    "MAX_CALLER",
+    "AuditEntry",
+    "AuditRequest",
+    "AuditReply",
+    "check_caller",
 ]

@@ -10,6 +10,7 @@ import math
 
 import msgspec
 
+from grasp_bus.messages.audit import check_caller
 from grasp_bus.messages.core import ARM_JOINT_NAMES, Message, _bad, _finite
 from grasp_bus.messages.image import Frame
 
@@ -179,6 +180,11 @@ class TraceReply(Message, kw_only=True, forbid_unknown_fields=True):
 
 class StopRequest(Message, kw_only=True, forbid_unknown_fields=True):
     """Stop any motion now and hold position."""
+
+    caller: str = ""  # who asks, in the caller's own words, for the sim's audit (not checked)
+
+    def validate(self) -> None:
+        check_caller(self.caller)
 
 
 class StopReply(Message, kw_only=True, forbid_unknown_fields=True):

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+from grasp_bus.messages.audit import check_caller
 from grasp_bus.messages.core import Message, _bad, _finite
 from grasp_bus.messages.image import CameraModel, Frame, Image
 
@@ -151,8 +152,10 @@ class ReloadRequest(Message, kw_only=True, forbid_unknown_fields=True):
 
     checkpoint: bytes
     input: str = "rgb"
+    caller: str = ""  # who asks, in the caller's own words, for the angle audit (not checked)
 
     def validate(self) -> None:
+        check_caller(self.caller)
         if not self.checkpoint:
             raise _bad("reload checkpoint is empty")
         if len(self.checkpoint) > MAX_CHECKPOINT:

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+from grasp_bus.messages.audit import check_caller
 from grasp_bus.messages.core import (
     ARM_JOINT_NAMES,
     GRIPPER_NAMES,
@@ -192,8 +193,10 @@ class ResetRequest(Message, kw_only=True, forbid_unknown_fields=True):
     objects: list[str] | None = None
     distractors: int = 0
     poses: dict[str, list[float]] | None = None  # name -> (x, y, yaw) instead of the drawn pose
+    caller: str = ""  # who asks, in the caller's own words, for the sim's audit (not checked)
 
     def validate(self) -> None:
+        check_caller(self.caller)
         if self.gripper is not None and self.gripper not in GRIPPER_NAMES:
             raise _bad(f"unknown gripper {self.gripper!r} (known: {', '.join(GRIPPER_NAMES)})")
         for name in self.objects or []:

@@ -33,6 +33,7 @@ from grasp_bus.messages import (
     StopRequest,
     decode,
 )
+from grasp_operator.audit import who
 from grasp_operator.look import look
 from grasp_operator.results import result_dict
 from grasp_operator.status import service_states
@@ -227,7 +228,7 @@ class Bridge:
 
     def reset(self, seed: int, gripper: str | None) -> Event:
         """A new scene (quick: answered in the request)."""
-        req = ResetRequest(seed=seed, gripper=gripper)
+        req = ResetRequest(seed=seed, gripper=gripper, caller=who("console reset"))
         req.validate()
         rep = call_retry(self.session, keys.SIM_RESET, req, SceneReply, timeout=self.timeout)
         return {"type": "scene", "seed": rep.seed, "gripper": rep.gripper, "objects": rep.objects}
@@ -241,7 +242,13 @@ class Bridge:
 
     def stop(self) -> Event:
         """The emergency stop: never refused by this console, whatever runs."""
-        rep = call_retry(self.session, keys.SIM_STOP, StopRequest(), StopReply, timeout=2.0)
+        rep = call_retry(
+            self.session,
+            keys.SIM_STOP,
+            StopRequest(caller=who("console stop")),
+            StopReply,
+            timeout=2.0,
+        )
         return {"type": "stopped", "stopped": rep.stopped}
 
     def acquire(self, n: int, seed: int, out: str) -> Event:
