@@ -19,6 +19,9 @@ from stacks import LocalStack
 from grasp_bus import keys
 from grasp_bus.errors import BusError, ErrorCode, Reason
 from grasp_bus.messages import (
+    AuditEntry,
+    AuditReply,
+    AuditRequest,
     ExecuteRequest,
     GripperRequest,
     RobotDescription,
@@ -26,6 +29,7 @@ from grasp_bus.messages import (
     StateRequest,
     StopReply,
     StopRequest,
+    decode,
 )
 from grasp_operator.certs import make_certs
 from grasp_robotics.kinematics import min_jerk
@@ -208,6 +212,42 @@ def test_frames_from_anyone_but_the_sim_never_reach_a_detector(stack):
         sub.undeclare()
     assert len(got) >= 3, "no real frames reached the detector identity"
     assert not any(g.startswith(b"fake") for g in got)
+
+
+def test_the_audit_names_who_may_have_moved_the_arm_and_only_the_sim_writes_it(stack):
+    heard = []
+    op = stack.session  # the operator identity reads the audit
+    sub = op.declare_subscriber(keys.SIM_AUDIT, lambda s: heard.append(s.payload.to_bytes()))
+    t0 = time.time()
+    with (
+        stack.open(identity="planner") as p,
+        stack.open(identity="detector-2") as det,
+        stack.open(identity="operator") as op2,  # not op: a session hears its own puts
+    ):
+        ptoken, powner = declare_client_token(p, "planner")
+        pm = MotionCaller(p, powner)
+        try:
+            time.sleep(0.5)
+            pm.execute(_nudge(p, _state(p).q), 10)
+            for who in (p, det, op2):  # nobody but the sim may write an entry
+                who.put(keys.SIM_AUDIT, b"fake entry")
+            assert call(op, keys.SIM_STOP, StopRequest(caller="secure test"), StopReply).stopped
+        finally:
+            pm.close()
+            ptoken.undeclare()
+        with pytest.raises(BusError) as e:  # and only the operator may read it
+            call(det, keys.SIM_AUDIT, AuditRequest(), AuditReply, timeout=2)
+        assert e.value.reason in (Reason.DENIED, Reason.NOBODY), e.value
+    time.sleep(0.5)
+    sub.undeclare()
+    entries = call(op, keys.SIM_AUDIT, AuditRequest(since=t0), AuditReply).entries
+    assert [e.action for e in entries] == ["execute", "stop"], entries
+    run, stop = entries
+    assert run.acl == ["planner"] and run.caller == [powner] and run.outcome == "ok"
+    assert stop.acl == ["planner", "operator"] and stop.caller == ["secure test"]
+    assert stop.session == str(op.zid())
+    assert b"fake entry" not in heard
+    assert [decode(h, AuditEntry).action for h in heard] == ["execute", "stop"]
 
 
 def test_the_committed_rules_are_the_generated_ones():
