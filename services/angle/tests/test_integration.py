@@ -13,6 +13,8 @@ from grasp_bus.messages import (
     MAX_CHECKPOINT,
     AngleReply,
     AngleRequest,
+    AuditReply,
+    AuditRequest,
     Image,
     ReloadReply,
     ReloadRequest,
@@ -163,3 +165,25 @@ def test_reload(angle_service, session, make_ckpt):
     back = _reload(session, DEFAULT_WEIGHTS["rgb"].read_bytes())
     assert back.model == before
     assert np.isfinite(_estimate(session, CROP).angle_deg)
+
+
+def test_every_reload_is_audited_with_its_sha256_and_caller(angle_service, session, make_ckpt):
+    import time
+
+    from grasp_angle.model import DEFAULT_WEIGHTS
+
+    t0 = time.time()
+    good = make_ckpt("rgb", name="audited.pt", seed=8).read_bytes()
+    req = ReloadRequest(checkpoint=good, input="rgb", caller="audit test")
+    rep = call(session, keys.ANGLE_RELOAD, req, ReloadReply, timeout=10)
+    with pytest.raises(BusError):
+        call(session, keys.ANGLE_RELOAD, ReloadRequest(checkpoint=b"junk"), ReloadReply)
+    _reload(session, DEFAULT_WEIGHTS["rgb"].read_bytes())  # the shipped one back
+    entries = call(session, keys.ANGLE_AUDIT, AuditRequest(since=t0), AuditReply).entries
+    assert [e.action for e in entries] == ["reload"] * 3
+    ok, junk, back = entries
+    assert ok.detail == f"rgb model, {len(good)} bytes, sha256 {rep.sha256}"
+    assert ok.caller == ["audit test"] and ok.outcome == "ok" and ok.service == "angle"
+    assert ok.session == str(session.zid())
+    assert junk.outcome.startswith("bad_request: refused checkpoint") and junk.caller == []
+    assert back.outcome == "ok"
