@@ -256,9 +256,12 @@ def test_a_raw_client_over_the_router_limit_gets_silence_until_its_timeout(route
         t0 = time.monotonic()
         replies = list(session.get("probe/raw/big", payload=bytes(6 * MB), timeout=1.5))
         took = time.monotonic() - t0
+        big_served = served.is_set()
+        again = [r.ok is not None for r in session.get("probe/raw/small", timeout=2)]
     finally:
         qa.undeclare()
         server.close()
-    assert not served.is_set()  # the router dropped it: the queryable never saw it
+    assert not big_served  # the router dropped it: the queryable never saw it
     assert [r.err.payload.to_bytes() for r in replies if r.err is not None] == [b"Timeout"]
     assert took >= 1.4, took  # the caller waited its whole timeout
+    assert again == [True]  # and its link to the router survived
