@@ -248,6 +248,17 @@ def test_the_audit_names_who_may_have_moved_the_arm_and_only_the_sim_writes_it(s
     assert stop.session == str(op.zid())
     assert b"fake entry" not in heard
     assert [decode(h, AuditEntry).action for h in heard] == ["execute", "stop"]
+    r = subprocess.run(  # and `grasp audit`, as the operator, lists them with the acl
+        [sys.executable, "-m", "grasp_operator", "-e", stack.endpoint, "--secure",
+         stack.secure, "--json", "audit", "--since", str(time.time() - t0 + 1)],
+        capture_output=True, text=True, timeout=60,
+    )  # fmt: skip
+    assert r.returncode == 0, r.stderr
+    listed = json.loads(r.stdout)["entries"]
+    assert [(e["action"], e["acl"]) for e in listed if e["service"] == "sim"] == [
+        ("execute", ["planner"]),
+        ("stop", ["planner", "operator"]),
+    ]
 
 
 def test_the_committed_rules_are_the_generated_ones():
