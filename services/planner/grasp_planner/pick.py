@@ -4,8 +4,9 @@ Each stage is timed and reported. Any failure (an error reply, a timeout, zero r
 object not in view, out of reach, nothing held) ends the pick with a clear error that names
 the stage and the service at fault; the arm is told to stop before the failure is reported.
 Every motion is leased (grasp_runtime.motion) by this planner and by the requester, so the sim
-stops the arm by itself if either goes, even when the stop is lost. A pick succeeds only when
-every stage it ran succeeded, place included.
+stops the arm by itself if either goes, even when the stop is lost. Every sim call of a pick
+goes to the one sim instance it started with (grasp_planner.arm: one pick, one arm). A pick
+succeeds only when every stage it ran succeeded, place included.
 """
 
 from __future__ import annotations
@@ -23,11 +24,9 @@ from grasp_bus import keys
 from grasp_bus.errors import BusError, ErrorCode
 from grasp_bus.messages import (
     AngleReply,
-    AngleRequest,
     CaptureRequest,
     Detection,
     DetectReply,
-    DetectRequest,
     ExecuteReply,
     ExecuteRequest,
     Frame,
@@ -46,6 +45,8 @@ from grasp_bus.messages import (
     StopReply,
     StopRequest,
 )
+from grasp_planner import perception
+from grasp_planner.arm import bind_arm
 from grasp_planner.camera import world_to_pixel
 from grasp_planner.context import PickRun, Timeouts, error_info
 from grasp_planner.decisions import (
@@ -90,6 +91,7 @@ class Picker:
         self._busy = threading.Lock()
         self._current: tuple[str, float] | None = None
         self._requester = ""  # the liveliness key of whoever asked for the pick running now
+        self._arm = ""  # the sim instance the running pick is bound to (grasp_planner.arm)
         self._descs: dict[str, RobotDescription] = {}  # by RobotState.description_hash
 
     # --- bus calls ---------------------------------------------------------------------------
@@ -102,6 +104,7 @@ class Picker:
             typ,
             timeout=timeout or self.t.sim,
             startup=1.0,
+            instance=self._arm,
         )
 
     def _execute(
@@ -114,12 +117,12 @@ class Picker:
         )
         timeout = p.duration + self.t.motion_margin + self.t.gripper * len(req.gripper)
         timeout += self.t.capture if capture else 0.0
-        return self.motion.execute(req, timeout, on_behalf_of=[self._requester])
+        return self.motion.execute(req, timeout, [self._requester], self._arm)
 
     def _gripper(self, command: str) -> GripperReply:
         self._requester_present()
         req = GripperRequest(command=command)
-        return self.motion.gripper(req, self.t.sim, on_behalf_of=[self._requester])
+        return self.motion.gripper(req, self.t.sim, [self._requester], self._arm)
 
     def _requester_present(self) -> None:
         """No new motion for a requester that has gone (the sim checks this too)."""
@@ -131,25 +134,10 @@ class Picker:
             )
 
     def _detect(self, frame: Frame, min_score: float | None = None) -> DetectReply:
-        return call_retry(
-            self.session,
-            keys.DETECTOR_DETECT,
-            DetectRequest.for_frame(frame, min_score=min_score),
-            DetectReply,
-            timeout=self.t.detect,
-            startup=1.0,
-        )
+        return perception.detect(self.session, frame, self.t.detect, min_score)
 
     def _angle(self, frame: Frame, box: list[float]) -> AngleReply:
-        """The angle service cuts its own crop from the frame at the detector's box."""
-        return call_retry(
-            self.session,
-            keys.ANGLE_ESTIMATE,
-            AngleRequest(image=frame.image, box=list(box), input="rgb"),
-            AngleReply,
-            timeout=self.t.angle,
-            startup=1.0,
-        )
+        return perception.angle(self.session, frame, box, self.t.angle)
 
     # --- the pick ----------------------------------------------------------------------------
 
@@ -174,7 +162,7 @@ class Picker:
                 return self._run(PickRun(req), bus)
         finally:
             self._current = None
-            self._requester = ""
+            self._requester = self._arm = ""
             self._busy.release()
 
     def _run(self, run: PickRun, bus: CallCounter) -> GraspResult:
@@ -294,7 +282,10 @@ class Picker:
     def _describe(self, run: PickRun) -> None:
         """The robot's state, and its description (fetched only when its hash is new)."""
         req = run.req
+        self._arm = bind_arm(self.presence)  # before anything moves: one pick, one arm
         st = self._sim("state", StateRequest(), RobotState)
+        if st.instance and st.instance != self._arm:
+            raise BusError(ErrorCode.FAILED, f"sim {st.instance} answered for {self._arm}", "sim")
         if req.gripper and req.gripper != st.gripper:
             seed = st.scene_seed
             self._sim("reset", ResetRequest(seed=max(seed, 0), gripper=req.gripper), SceneReply)
@@ -441,7 +432,9 @@ class Picker:
 
     def _stop_arm(self) -> None:
         """Cancel any motion before reporting a failure (the lease stops it if this is lost)."""
+        if not self._arm:
+            return  # not bound to an arm yet: this pick moved nothing
         try:
-            call(self.session, keys.SIM_STOP, StopRequest(), StopReply, timeout=1.0)
+            call(self.session, keys.SIM_STOP, StopRequest(), StopReply, 1.0, instance=self._arm)
         except BusError as err:
             log.warning("could not tell the sim to stop (its motion lease stops it): %s", err)

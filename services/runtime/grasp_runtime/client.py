@@ -9,6 +9,10 @@ its own key (``keys.instance_key``), so no two replicas do the same work. While 
 caller watches that instance's token: if it vanishes (died, frozen past its lease, cut off)
 the call ends at once instead of at its timeout. Idempotent resources (detect, estimate,
 capture, ...) then retry once on another instance; motions and picks never retry.
+
+Bound calls: ``instance=`` sends the call to that one instance and no other (the planner binds
+every call of a pick to the sim it started with: one pick, one arm); its token is watched the
+same way, and nothing is retried elsewhere.
 """
 
 from __future__ import annotations
@@ -252,6 +256,30 @@ def _no_reply_error(
     )
 
 
+def _targets(
+    session: zenoh.Session, key: str, instance: str | None, direct: bool
+) -> list[tuple[str, str, str | None]]:
+    """Where to send a call, in order: (key, instance, token to watch)."""
+    try:
+        service, version, resource = keys.parse(key)
+    except ValueError:
+        return [(key, "", None)]
+    if instance:  # bound: that instance only, its token watched once this session knows it
+        token = keys.alive(service, instance)
+        watch = token if presence_of(session).is_alive(token) else None
+        return [(keys.instance_key(service, instance, resource, version), instance, watch)]
+    if not direct:
+        presence = presence_of(session)
+        insts = presence.instances(service) or presence.refresh(service)
+        targets = [
+            (keys.instance_key(service, inst, resource, version), inst, keys.alive(service, inst))
+            for inst in _order(service, insts)
+        ]
+        if targets:
+            return targets
+    return [(key, keys.instance_in(key), None)]
+
+
 def call(
     session: zenoh.Session,
     key: str,
@@ -260,18 +288,20 @@ def call(
     timeout: float = DEFAULT_TIMEOUT,
     payload: bytes | None = None,
     retry: bool | None = None,
+    instance: str | None = None,
 ) -> T:
     """Query one instance of the service behind ``key``; return its reply as ``reply_type``.
 
     ``payload`` overrides the encoded request (tests use it to send garbage). ``retry``
     (default: idempotent resources) allows one more try on another instance after a timeout,
-    zero replies or a vanished instance; error replies are never retried.
+    zero replies or a vanished instance; error replies are never retried. ``instance`` binds
+    the call to that instance of the service: only it is asked, its token watched.
     """
     data = payload if payload is not None else (encode(request) if request is not None else b"")
     try:
-        service, version, resource = keys.parse(key)
+        service, _, resource = keys.parse(key)
     except ValueError:
-        service, version, resource = "", "", ""
+        service, _, resource = "", "", ""
     name = f"grasp-{service}" if service else key
     limit = limits.request_limit(service, resource)
     if service and len(data) > limit:
@@ -282,18 +312,8 @@ def call(
             service=name,
             reason=Reason.NOT_SENT,
         )
-    direct = not service or bool(keys.instance_in(key))
-    targets: list[tuple[str, str, str | None]] = []  # (key, instance, token to watch)
-    if not direct:
-        presence = presence_of(session)
-        insts = presence.instances(service) or presence.refresh(service)
-        targets = [
-            (keys.instance_key(service, inst, resource, version), inst, keys.alive(service, inst))
-            for inst in _order(service, insts)
-        ]
-    if not targets:
-        inst = keys.instance_in(key)
-        targets = [(key, inst, None)]
+    direct = not service or bool(keys.instance_in(key)) or bool(instance)
+    targets = _targets(session, key, instance, direct)
     if retry is None:
         retry = resource in IDEMPOTENT
     tries = targets[: 2 if retry else 1]
@@ -338,6 +358,7 @@ def call_retry(
     reply_type: type[T],
     timeout: float = DEFAULT_TIMEOUT,
     startup: float = 5.0,
+    instance: str | None = None,
 ) -> T:
     """Like call(), but keep trying for up to ``startup`` s while nothing can answer.
 
@@ -354,7 +375,7 @@ def call_retry(
     deadline = time.monotonic() + startup
     while True:
         try:
-            return call(session, key, request, reply_type, timeout=timeout)
+            return call(session, key, request, reply_type, timeout=timeout, instance=instance)
         except BusError as err:
             if not retries(err.reason, resource) or time.monotonic() > deadline:
                 raise

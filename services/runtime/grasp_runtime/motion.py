@@ -8,6 +8,10 @@ for ``heartbeat_timeout`` s (a frozen owner, a cut link, a dead router), the mot
 (its duration plus a margin) passes, or a real-time motion falls behind its schedule (the
 sim itself was stalled). This is the execution-duration monitor of MoveIt and the command
 timeout of ros2_control, on the bus; a lost ``stop`` no longer matters.
+
+One arm: a caller bound to one sim instance (``instance=``, the planner for a whole pick)
+sends its motions to that instance's own key only. Heartbeats stay on the shared key and
+name only the motion id, which no other sim has been sent: every other sim ignores them.
 """
 
 from __future__ import annotations
@@ -58,6 +62,7 @@ class MotionCaller:
         reply_type: type[T],
         timeout: float,
         on_behalf_of: list[str],
+        instance: str | None = None,
     ) -> T:
         req.owner = [self.owner, *[o for o in on_behalf_of if o]]
         req.motion_id = uuid.uuid4().hex[:16]
@@ -75,23 +80,37 @@ class MotionCaller:
         thread.start()
         try:
             return call(
-                self.session, keys.key("sim", resource), req, reply_type, timeout, retry=False
+                self.session,
+                keys.key("sim", resource),
+                req,
+                reply_type,
+                timeout,
+                retry=False,
+                instance=instance,
             )
         finally:
             done.set()
             thread.join(timeout=1.0)
 
     def execute(
-        self, req: ExecuteRequest, timeout: float, on_behalf_of: list[str] | None = None
+        self,
+        req: ExecuteRequest,
+        timeout: float,
+        on_behalf_of: list[str] | None = None,
+        instance: str | None = None,
     ) -> ExecuteReply:
-        """Run a trajectory under the lease; BusError if it fails or is stopped."""
-        return self._run("execute", req, ExecuteReply, timeout, on_behalf_of or [])
+        """Run a trajectory under the lease (on sim ``instance`` only, if given)."""
+        return self._run("execute", req, ExecuteReply, timeout, on_behalf_of or [], instance)
 
     def gripper(
-        self, req: GripperRequest, timeout: float, on_behalf_of: list[str] | None = None
+        self,
+        req: GripperRequest,
+        timeout: float,
+        on_behalf_of: list[str] | None = None,
+        instance: str | None = None,
     ) -> GripperReply:
-        """Open or close the gripper under the lease."""
-        return self._run("gripper", req, GripperReply, timeout, on_behalf_of or [])
+        """Open or close the gripper under the lease (on sim ``instance`` only, if given)."""
+        return self._run("gripper", req, GripperReply, timeout, on_behalf_of or [], instance)
 
     def close(self) -> None:
         """Withdraw the heartbeat publisher."""
