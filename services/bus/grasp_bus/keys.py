@@ -102,6 +102,8 @@ SIM_HEARTBEAT = key("sim", "heartbeat")  # the motion owner's deadman pulses (pu
 
 # Detector
 DETECTOR_DETECT = key("detector", "detect")
+# the arm's lane (the planner only): served first, with a slot kept free (grasp_detector.lanes)
+DETECTOR_DETECT_PRIORITY = key("detector", "detect-priority")
 DETECTOR_DETECTIONS = key("detector", "detections")
 
 # Angle
@@ -124,6 +126,7 @@ TAPPED: dict[tuple[str, str], bool] = {
     ("sim", "stop"): False,
     ("planner", "grasp"): False,
     ("detector", "detect"): True,
+    ("detector", "detect-priority"): True,
     ("angle", "estimate"): True,
 }
 

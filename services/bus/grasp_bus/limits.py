@@ -23,6 +23,7 @@ FRAMING = 64 * KIB  # key, attachment and message headers on top of a payload
 REQUEST: dict[tuple[str, str], int] = {
     ("sim", "execute"): 4 * MIB,  # 60,000 samples x 4 joints as msgpack floats is 2.3 MB
     ("detector", "detect"): 1 * MIB,
+    ("detector", "detect-priority"): 1 * MIB,
     ("angle", "estimate"): 1 * MIB,
     ("angle", "reload"): 3 * MIB + 16 * KIB,  # a checkpoint (MAX_CHECKPOINT) and its fields
     ("planner", "grasp"): 64 * KIB,

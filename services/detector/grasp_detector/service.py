@@ -8,6 +8,11 @@ answered alone, "none" for a detector without a verifier). A wrong size, shape o
 a camera of another size than the image, bytes that do not decode, or an oversized payload
 get an error reply that says which; the service keeps serving.
 
+Query ``grasp/detector/v3/detect-priority``: the same, for the arm (the planner; on a secure
+bus no other identity may ask it). grasp_detector.lanes serves it first and keeps a slot free
+for it, and answers ``busy`` at once to shared queries beyond a short queue: a flood of detect
+queries does not starve a pick.
+
 Stream mode: subscribes to ``grasp/sim/v3/frame`` and publishes a DetectReply per processed
 frame on ``grasp/detector/v3/detections`` (congestion control DROP). Only the latest frame
 is kept (a one-slot ring, like zenoh.handlers.RingChannel(1)): a frame that arrives while
@@ -39,6 +44,7 @@ from grasp_bus.messages import (
     decode,
 )
 from grasp_detector.detect import Detector
+from grasp_detector.lanes import Lanes
 from grasp_detector.model import IMAGE_SIZE
 from grasp_robotics.images import image_to_array
 from grasp_runtime import publish
@@ -101,6 +107,7 @@ class DetectorService:
             "frames_yielded": 0,  # skipped because a detect query was waiting or running
         }
         self._queries_active = 0
+        self.lanes = Lanes(workers)
         self.instance = instance or uuid.uuid4().hex[:12]
         self._lock = threading.Lock()
         self._closing = threading.Event()
@@ -127,8 +134,13 @@ class DetectorService:
         self.service = Service(
             session,
             "detector",
-            {"detect": Handler(DetectRequest, self.on_detect, max_payload=MAX_PAYLOAD)},
-            workers=workers,
+            {
+                "detect": Handler(DetectRequest, self.on_detect, max_payload=MAX_PAYLOAD),
+                "detect-priority": Handler(
+                    DetectRequest, self.on_detect_priority, max_payload=MAX_PAYLOAD
+                ),
+            },
+            workers=self.lanes.threads(),
             instance=self.instance,
         )
 
@@ -163,23 +175,28 @@ class DetectorService:
             verification=detector.verification(camera),
         )
 
-    def on_detect(self, req: DetectRequest) -> DetectReply:
+    def on_detect(self, req: DetectRequest, priority: bool = False) -> DetectReply:
         """The detect query (the stream skips frames while one is waiting or running)."""
         rgb = image_array(req.image)
         with self._lock:
             self.stats["queries"] += 1
             self._queries_active += 1
         try:
-            return self.run(
-                rgb,
-                seq=req.seq,
-                stamp=req.image.stamp,
-                min_score=req.min_score,
-                camera=req.camera,
-            )
+            with self.lanes.slot(priority):
+                return self.run(
+                    rgb,
+                    seq=req.seq,
+                    stamp=req.image.stamp,
+                    min_score=req.min_score,
+                    camera=req.camera,
+                )
         finally:
             with self._lock:
                 self._queries_active -= 1
+
+    def on_detect_priority(self, req: DetectRequest) -> DetectReply:
+        """The arm's detect query: first in line, with a slot of its own (grasp_detector.lanes)."""
+        return self.on_detect(req, priority=True)
 
     # --- stream mode -------------------------------------------------------------------
 
@@ -251,4 +268,4 @@ class DetectorService:
             self._worker.join(timeout=5)
         if self._pub is not None:
             self._pub.undeclare()
-        log.info("stats: %s", self.stats)
+        log.info("stats: %s, %d shared queries refused busy", self.stats, self.lanes.refused)

@@ -12,10 +12,14 @@ from grasp_runtime.client import call_retry
 def detect(
     session: zenoh.Session, frame: Frame, timeout: float, min_score: float | None = None
 ) -> DetectReply:
-    """The detections in ``frame`` (with its camera, so the verifier reads them in metres)."""
+    """The detections in ``frame`` (with its camera, so the verifier reads them in metres).
+
+    Asked on the arm's lane (``detect-priority``): the detector serves it before any other
+    detect query, so a flood of them does not starve a pick (grasp_detector.lanes).
+    """
     return call_retry(
         session,
-        keys.DETECTOR_DETECT,
+        keys.DETECTOR_DETECT_PRIORITY,
         DetectRequest.for_frame(frame, min_score=min_score),
         DetectReply,
         timeout=timeout,

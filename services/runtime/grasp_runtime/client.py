@@ -40,7 +40,18 @@ T = TypeVar("T", bound=msgspec.Struct)
 DEFAULT_TIMEOUT = 5.0
 SUSPECT_S = 30.0  # an instance that timed out is tried last for this long
 # Resources a second instance may answer again after the first failed (no side effects).
-IDEMPOTENT = {"detect", "estimate", "capture", "state", "robot", "truth", "trace", "health", "stop"}
+IDEMPOTENT = {
+    "detect",
+    "detect-priority",
+    "estimate",
+    "capture",
+    "state",
+    "robot",
+    "truth",
+    "trace",
+    "health",
+    "stop",
+}
 _WATCH_PERIOD = 0.05
 
 _suspects: dict[str, float] = {}  # instance id -> monotonic time it last failed

@@ -94,7 +94,8 @@ ROLES: dict[str, Role] = {
         **_own("planner"),
         # only the planner moves the arm (execute, gripper) and sends its heartbeats
         call=res("sim", *SIM_READS, "reset", "execute", "gripper", "stop")
-        + res("detector", "detect")
+        # and only the planner asks on the arm's detect lane (grasp_detector.lanes)
+        + res("detector", "detect", "detect-priority")
         + res("angle", "estimate"),
         publish=[keys.PLANNER_PROGRESS, keys.SIM_HEARTBEAT, *_taps("planner")],
     ),
