@@ -104,6 +104,8 @@ SIM_AUDIT = key("sim", "audit")
 
 # Detector
 DETECTOR_DETECT = key("detector", "detect")
+# the arm's lane (the planner only): served first, with a slot kept free (grasp_detector.lanes)
+DETECTOR_DETECT_PRIORITY = key("detector", "detect-priority")
 DETECTOR_DETECTIONS = key("detector", "detections")
 
 # Angle
@@ -127,6 +129,7 @@ TAPPED: dict[tuple[str, str], bool] = {
     ("sim", "stop"): False,
     ("planner", "grasp"): False,
     ("detector", "detect"): True,
+    ("detector", "detect-priority"): True,
     ("angle", "estimate"): True,
 }
 
