@@ -1,18 +1,30 @@
 """``grasp certs --out DIR``: a CA, and a certificate, key and password per bus identity.
 
 What it writes (keys and passwords 0600, the directory 0700):
-- ``ca.pem``: the CA certificate every process trusts (the CA's key is not kept: running the
-  command again makes a new CA and new certificates, which is how keys are rotated);
+- ``ca.pem`` and ``ca.key`` (0600): the CA every process trusts, and its key, kept so that one
+  identity can be re-issued or added later without touching the others. ``ca.key`` is only
+  for this command: copy to a machine (or a container's volume) only ``ca.pem`` and the files
+  of the identities it runs, never ``ca.key``;
 - ``<name>.pem``, ``<name>.key``: each identity's certificate (common name = the identity,
   which the router's access control matches) and its EC P-256 private key;
 - ``<name>.password``: the identity's password for Zenoh's user/password authentication;
 - ``usrpwd.txt``: the router's user:password dictionary;
 - ``access_control.json5``: the router's rules, generated from grasp_runtime.security;
 - ``zenohd.json5`` (0600, it holds the router's password): the official router's whole config
-  for docker-compose.secure.yml, with paths where compose mounts DIR (``/certs``).
+  for docker-compose.secure.yml, with paths where compose mounts DIR (``/certs``);
+- ``revoked.txt``: the identities removed with ``--revoke`` (name, certificate serial, when).
+
+Safe to repeat: a rerun keeps the CA and every identity whose files are there and valid
+(signed by this CA, key and certificate match, not near expiry, and the router's names cover
+``--host``), and makes only what is missing. ``--rotate NAME`` re-issues one identity (new
+key, certificate and password, same CA); ``--revoke NAME`` removes it (files, password, access
+control subject); ``--new-ca`` makes a new CA and everything (the old "rerun"). The router
+refuses the old credentials once it reloads: ``kill -HUP`` the project's router (grasp-stack's
+``grasp-router``), restart the official one (``docker compose restart zenoh``).
 
 Identities are grasp_runtime.security.IDENTITIES plus any ``--name`` given now or before (names
-found in DIR are kept on a rerun). A name like ``detector-2`` gets the detector's role.
+found in DIR are kept on a rerun; revoked ones stay out until named again). A name like
+``detector-2`` gets the detector's role.
 """
 
 from __future__ import annotations
@@ -143,6 +155,147 @@ def identities_in(out: Path) -> list[str]:
     return sorted(p.stem for p in out.glob("*.pem") if p.stem != "ca")
 
 
+def revoked_in(out: Path) -> list[str]:
+    """The identities ``--revoke`` removed from a directory (first column of revoked.txt)."""
+    return security.revoked_in(out)
+
+
+def _load(path: Path, kind: str):
+    from cryptography import x509
+    from cryptography.hazmat.primitives import serialization
+
+    try:
+        if kind == "cert":
+            return x509.load_pem_x509_certificate(path.read_bytes())
+        return serialization.load_pem_private_key(path.read_bytes(), None)
+    except (OSError, ValueError, TypeError):
+        return None
+
+
+def _same_key(cert, key) -> bool:
+    from cryptography.hazmat.primitives import serialization
+
+    fmt = (serialization.Encoding.DER, serialization.PublicFormat.SubjectPublicKeyInfo)
+    return cert.public_key().public_bytes(*fmt) == key.public_key().public_bytes(*fmt)
+
+
+def _fresh(cert, days: int) -> bool:
+    """Valid now, and not within a quarter of ``days`` (at most 30 days) of expiry."""
+    now = dt.datetime.now(dt.UTC)
+    margin = dt.timedelta(days=min(30.0, days / 4))
+    return cert.not_valid_before_utc <= now and cert.not_valid_after_utc > now + margin
+
+
+def _sans(cert) -> list[str]:
+    from cryptography import x509
+
+    try:
+        ext = cert.extensions.get_extension_for_class(x509.SubjectAlternativeName).value
+    except x509.ExtensionNotFound:
+        return []
+    return [str(v) for v in ext.get_values_for_type(x509.DNSName)] + [
+        str(v) for v in ext.get_values_for_type(x509.IPAddress)
+    ]
+
+
+def _load_ca(out: Path, days: int):
+    """The kept CA (certificate, key), or None when it is missing, mismatched or expiring."""
+    cert, key = _load(out / "ca.pem", "cert"), _load(out / "ca.key", "key")
+    if cert is None or key is None or not _same_key(cert, key) or not _fresh(cert, days):
+        return None
+    return cert, key
+
+
+def _valid(out: Path, name: str, ca, hosts: list[str] | None, days: int) -> bool:
+    """Whether ``name``'s files are there, match, are signed by ``ca`` and are not expiring."""
+    cert, key = _load(out / f"{name}.pem", "cert"), _load(out / f"{name}.key", "key")
+    pw = out / f"{name}.password"
+    if cert is None or key is None or not pw.is_file() or not pw.read_text().strip():
+        return False
+    try:
+        cert.verify_directly_issued_by(ca)
+    except Exception:  # InvalidSignature, or a key of another type: not this CA's
+        return False
+    if not _same_key(cert, key) or not _fresh(cert, days):
+        return False
+    # only the router's names are checked by a peer (verify_name_on_connect)
+    return not (name == "router" and hosts and not set(hosts) <= set(_sans(cert)))
+
+
+def _issue(out: Path, name: str, ca, hosts: list[str], days: int) -> None:
+    """A new key, certificate (signed by ``ca``) and password for one identity."""
+    from cryptography.hazmat.primitives import serialization
+    from cryptography.hazmat.primitives.asymmetric import ec
+
+    ca_cert, ca_key = ca
+    key = ec.generate_private_key(ec.SECP256R1())
+    cert = _certificate(name, key, ca_cert.subject, ca_key, False, [name, *hosts], days)
+    _write(out / f"{name}.pem", cert.public_bytes(serialization.Encoding.PEM), 0o644)
+    _write(out / f"{name}.key", _pem_key(key), 0o600)
+    _write(out / f"{name}.password", secrets.token_urlsafe(24).encode() + b"\n", 0o600)
+
+
+def _new_ca(out: Path, ca_name: str, days: int):
+    from cryptography.hazmat.primitives import serialization
+    from cryptography.hazmat.primitives.asymmetric import ec
+
+    key = ec.generate_private_key(ec.SECP256R1())
+    cert = _certificate(ca_name, key, _name(ca_name), key, True, [], max(days, 3650))
+    _write(out / "ca.key", _pem_key(key), 0o600)
+    _write(out / "ca.pem", cert.public_bytes(serialization.Encoding.PEM), 0o644)
+    return cert, key
+
+
+def _revoke(out: Path, name: str) -> None:
+    """Delete an identity's files and note it (and its certificate's serial) in revoked.txt."""
+    if name == "router":
+        raise ValueError("identity 'router' cannot be revoked (rotate it with --rotate router)")
+    cert = _load(out / f"{name}.pem", "cert")
+    if cert is None and name not in identities_in(out):
+        raise ValueError(f"--revoke {name}: no such identity in {out}")
+    serial = f"{cert.serial_number:x}" if cert is not None else "-"
+    for ext in ("pem", "key", "password"):
+        (out / f"{name}.{ext}").unlink(missing_ok=True)
+    when = dt.datetime.now(dt.UTC).strftime("%Y-%m-%dT%H:%M:%SZ")
+    path = out / security.REVOKED_FILE
+    old = path.read_text() if path.is_file() else ""
+    _write(path, (old + f"{name} {serial} {when}\n").encode(), 0o644)
+
+
+def _unrevoke(out: Path, names: list[str]) -> None:
+    path = out / security.REVOKED_FILE
+    if path.is_file():
+        keep = [ln for ln in path.read_text().splitlines() if ln.split()[0] not in names]
+        _write(path, "".join(f"{ln}\n" for ln in keep).encode(), 0o644)
+
+
+def _router_files(out: Path, identities: list[str], mounted_at: str) -> None:
+    """usrpwd.txt, access_control.json5 and zenohd.json5 for exactly ``identities``."""
+    pws = {n: security.Credentials(out, n).password() for n in identities}
+    _write(
+        out / security.USRPWD_FILE, "".join(f"{n}:{p}\n" for n, p in pws.items()).encode(), 0o600
+    )
+    acl = security.access_control(identities)
+    _write(out / security.ACL_FILE, json.dumps(acl, indent=2).encode() + b"\n", 0o644)
+    zenohd = zenohd_config(out, mounted_at)
+    _write(out / ZENOHD_FILE, json.dumps(zenohd, indent=2).encode() + b"\n", 0o600)
+
+
+def _wanted(out: Path, names: list[str], rotate: list[str], revoke: list[str]) -> list[str]:
+    """Every identity the directory should hold after this run, each name checked."""
+    for n in [*names, *rotate, *revoke]:
+        security.role_of(n)  # raises ValueError naming the bad identity
+    gone = set(revoked_in(out)) - set(names)
+    wanted = [n for n in security.IDENTITIES if n not in gone]
+    wanted += [n for n in [*names, *identities_in(out)] if n not in wanted and n not in gone]
+    for n in rotate:
+        if n not in wanted:
+            raise ValueError(f"--rotate {n}: no such identity in {out} (add it with --name {n})")
+        if n in revoke:
+            raise ValueError(f"identity {n!r}: --rotate and --revoke at once")
+    return [n for n in wanted if n not in revoke]
+
+
 def make_certs(
     out: Path,
     names: list[str] | None = None,
@@ -150,36 +303,52 @@ def make_certs(
     days: int = 365,
     ca_name: str = "zgrasp CA",
     mounted_at: str = "/certs",
+    rotate: list[str] | None = None,
+    revoke: list[str] | None = None,
+    new_ca: bool = False,
 ) -> dict:
-    """Write a fresh CA and every identity's certificate, key and password into ``out``."""
-    from cryptography.hazmat.primitives import serialization
-    from cryptography.hazmat.primitives.asymmetric import ec
+    """Make what ``out`` lacks, re-issue ``rotate``, remove ``revoke``; keep everything else.
 
+    The result says what was made, kept, rotated and revoked, and how the router picks it up.
+    """
+    names, rotate, revoke = list(names or []), list(rotate or []), list(revoke or [])
     out.mkdir(parents=True, exist_ok=True)
     os.chmod(out, 0o700)
-    wanted = list(security.IDENTITIES) + [n for n in names or [] if n not in security.IDENTITIES]
-    wanted += [n for n in identities_in(out) if n not in wanted]
+    wanted = _wanted(out, names, rotate, revoke)
+    for n in revoke:
+        _revoke(out, n)
+    _unrevoke(out, names)
+    ca = None if new_ca else _load_ca(out, days)
+    ca_state = "kept" if ca else "made"
+    if ca is None:
+        ca = _new_ca(out, ca_name, days)
+    made, kept, rotated = [], [], []
     for n in wanted:
-        security.role_of(n)  # raises ValueError naming the bad identity
-    hosts = hosts or list(security.DEFAULT_HOSTS)
-    ca_key = ec.generate_private_key(ec.SECP256R1())
-    ca = _certificate(ca_name, ca_key, _name(ca_name), ca_key, True, [], days)
-    _write(out / "ca.pem", ca.public_bytes(serialization.Encoding.PEM), 0o644)
-    passwords = {}
-    for n in wanted:
-        key = ec.generate_private_key(ec.SECP256R1())
-        cert = _certificate(n, key, ca.subject, ca_key, False, [n, *hosts], days)
-        _write(out / f"{n}.pem", cert.public_bytes(serialization.Encoding.PEM), 0o644)
-        _write(out / f"{n}.key", _pem_key(key), 0o600)
-        passwords[n] = secrets.token_urlsafe(24)
-        _write(out / f"{n}.password", passwords[n].encode() + b"\n", 0o600)
-    dictionary = "".join(f"{n}:{pw}\n" for n, pw in passwords.items())
-    _write(out / security.USRPWD_FILE, dictionary.encode(), 0o600)
-    acl = security.access_control(wanted)
-    _write(out / security.ACL_FILE, json.dumps(acl, indent=2).encode() + b"\n", 0o644)
-    zenohd = zenohd_config(out, mounted_at)
-    _write(out / ZENOHD_FILE, json.dumps(zenohd, indent=2).encode() + b"\n", 0o600)
-    return {"out": str(out), "identities": wanted, "hosts": hosts, "valid_days": days}
+        old = _load(out / f"{n}.pem", "cert")
+        if n not in rotate and _valid(out, n, ca[0], hosts, days):
+            kept.append(n)
+            continue
+        own = [h for h in _sans(old) if h != n] if old is not None else []
+        _issue(out, n, ca, hosts or own or list(security.DEFAULT_HOSTS), days)
+        (rotated if n in rotate or old is not None else made).append(n)
+    _router_files(out, wanted, mounted_at)
+    changed = ca_state == "kept" and bool(made or rotated or revoke)  # a router may be running
+    return {
+        "out": str(out),
+        "identities": wanted,
+        "ca": ca_state,
+        "made": made,
+        "kept": kept,
+        "rotated": rotated,
+        "revoked": revoke,
+        "valid_days": days,
+        "reload": (
+            "the router uses the new files once it reloads: `kill -HUP` grasp-router, or "
+            "restart zenohd (`docker compose restart zenoh`)"
+            if changed
+            else ""
+        ),
+    }
 
 
 def add_parser(sub: argparse._SubParsersAction) -> None:
@@ -204,6 +373,23 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
         help=f"a host name or IP the router is reached by (default {', '.join(security.DEFAULT_HOSTS)})",
     )
     p.add_argument("--days", type=int, default=365, help="validity in days (default 365)")
+    p.add_argument(
+        "--rotate",
+        action="append",
+        default=[],
+        metavar="NAME",
+        help="re-issue this identity: new key, certificate and password, same CA (repeatable)",
+    )
+    p.add_argument(
+        "--revoke",
+        action="append",
+        default=[],
+        metavar="NAME",
+        help="remove this identity: its files, password and access-control subject (repeatable)",
+    )
+    p.add_argument(
+        "--new-ca", action="store_true", help="make a new CA and re-issue every identity"
+    )
 
 
 def cmd_certs(args: argparse.Namespace) -> dict:
@@ -211,6 +397,14 @@ def cmd_certs(args: argparse.Namespace) -> dict:
     if not 1 <= args.days <= 3650:
         raise UsageError(f"--days must be in 1..3650, got {args.days}")
     try:
-        return make_certs(args.out, args.name, args.host, args.days)
+        return make_certs(
+            args.out,
+            args.name,
+            args.host,
+            args.days,
+            rotate=args.rotate,
+            revoke=args.revoke,
+            new_ca=args.new_ca,
+        )
     except ValueError as err:
         raise UsageError(str(err)) from None

@@ -30,6 +30,7 @@ IDENTITIES = ("router", "sim", "detector", "angle", "planner", "operator")
 DEFAULT_HOSTS = ("localhost", "127.0.0.1", "zenoh", "router")
 USRPWD_FILE = "usrpwd.txt"
 ACL_FILE = "access_control.json5"
+REVOKED_FILE = "revoked.txt"  # identities `grasp certs --revoke` removed: name, serial, when
 ENV_SECURE = "GRASP_SECURE_DIR"
 DEFAULT_SECURE_ENDPOINT = "tls/localhost:7447"
 active_identity = ""  # set when this process opened a secure session (for error messages)
@@ -220,6 +221,14 @@ def access_control(identities: list[str] | None = None) -> dict:
     }
 
 
+def revoked_in(directory: Path) -> list[str]:
+    """The identities removed from a secure directory with ``grasp certs --revoke``."""
+    path = directory / REVOKED_FILE
+    if not path.is_file():
+        return []
+    return [ln.split()[0] for ln in path.read_text().splitlines() if ln.strip()]
+
+
 @dataclass(frozen=True)
 class Credentials:
     """One identity's files in a secure directory."""
@@ -249,6 +258,12 @@ class Credentials:
     def check(self) -> None:
         """Every file there and the key not readable by others, or a clear error."""
         for p in (self.ca, self.cert, self.key, self.directory / f"{self.identity}.password"):
+            if not p.is_file() and self.identity in revoked_in(self.directory):
+                raise PermissionError(
+                    f"secure mode: identity {self.identity!r} was revoked "
+                    f"({self.directory / REVOKED_FILE}); use another identity, or bring it "
+                    f"back with `grasp certs --out {self.directory} --name {self.identity}`"
+                )
             if not p.is_file():
                 raise FileNotFoundError(
                     f"secure mode: {p} is missing (make the files with "
