@@ -304,7 +304,8 @@ def _open(args: argparse.Namespace) -> zenoh.Session | None:
         if security.secure_dir(args.secure):
             hint = (
                 f" (secure mode as {args.identity or 'operator'}: is the router in secure "
-                "mode, and are its certificates and passwords from the same `grasp certs` run?)"
+                "mode, are its certificates and passwords from the same `grasp certs` run, "
+                "and was this identity not rotated or revoked since?)"
             )
         print(f"grasp: cannot reach the zenoh router: {err.explain(args.verbose)}{hint}",
               file=sys.stderr)  # fmt: skip
