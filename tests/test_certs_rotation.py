@@ -103,6 +103,7 @@ def test_rotate_refuses_the_old_planner_and_admits_the_new_one(bus, tmp_path):
     assert all(_works(ep, certs, n) for n in CLIENTS)
     old = _keep(certs, "planner", tmp_path / "old-planner")
     sim = zenoh.open(_conf(ep, certs, "sim"))  # a running service, across the reload
+    planner = zenoh.open(_conf(ep, certs, "planner"))  # holds the old password in memory
     try:
         _certs(certs, "--rotate", "planner")
         assert _works(ep, old, "planner")  # the router has not reloaded yet
@@ -113,8 +114,10 @@ def test_rotate_refuses_the_old_planner_and_admits_the_new_one(bus, tmp_path):
         assert not _works(ep, wrong, "planner")
         assert all(_works(ep, certs, n) for n in CLIENTS)  # the new planner and the others
         assert _reconnected(sim, 10), "the sim's session did not come back after the reload"
+        assert not _reconnected(planner, 3)  # a rotated process must restart with its new files
     finally:
         sim.close()
+        planner.close()
 
 
 def test_revoke_refuses_detector_2_while_the_others_connect(bus, tmp_path):
@@ -144,6 +147,20 @@ def test_revoke_refuses_detector_2_while_the_others_connect(bus, tmp_path):
     with pytest.raises(PermissionError, match="was revoked"):
         _conf(ep, certs, "detector-2")
     assert "detector-2" not in (certs / security.USRPWD_FILE).read_text()
+
+
+def test_a_reload_with_a_broken_directory_keeps_the_old_config(bus):
+    certs, ep, router = bus
+    dictionary = certs / security.USRPWD_FILE
+    dictionary.rename(certs / "moved")
+    os.kill(router.pid, signal.SIGHUP)
+    deadline = time.monotonic() + 10
+    while "reload refused" not in router.log():
+        assert router.alive() and time.monotonic() < deadline, router.log()
+        time.sleep(0.1)
+    assert "usrpwd.txt is missing" in router.log()
+    (certs / "moved").rename(dictionary)
+    assert _works(ep, certs, "planner")
 
 
 def test_a_cli_of_a_revoked_identity_says_it_cannot_log_in(bus, tmp_path):

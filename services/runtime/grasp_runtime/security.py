@@ -296,7 +296,10 @@ def apply(conf, creds: Credentials, router: bool) -> None:
     conf.insert_json5("transport/link/protocols", json.dumps(["tls"]))
     usrpwd = {"user": creds.identity, "password": creds.password()}
     if router:
-        usrpwd["dictionary_file"] = str(creds.directory / USRPWD_FILE)
+        dictionary = creds.directory / USRPWD_FILE
+        if not dictionary.is_file():  # zenoh reads it only at open: say so before
+            raise FileNotFoundError(f"secure mode: the router's {dictionary} is missing")
+        usrpwd["dictionary_file"] = str(dictionary)
         acl_path = creds.directory / ACL_FILE
         acl = json.loads(acl_path.read_text()) if acl_path.is_file() else access_control()
         conf.insert_json5("access_control", json.dumps(acl))
