@@ -177,3 +177,25 @@ def test_a_cli_of_a_revoked_identity_says_it_cannot_log_in(bus, tmp_path):
     )
     assert r.returncode == 3, r.stderr
     assert "revoked" in r.stderr and "detector-2" in r.stderr, r.stderr
+
+
+def test_a_running_secure_stack_picks_after_a_revocation_and_reload(tmp_path):
+    """The reload drops every link for a moment; the stack's services come back and pick."""
+    from stacks import LocalStack
+
+    certs = tmp_path / "certs"
+    make_certs(certs, names=["detector-2"])
+    (tmp_path / "stack").mkdir()
+    stack = LocalStack(tmp_path / "stack", secure=str(certs))
+    try:
+        held = _keep(certs, "detector-2", tmp_path / "detector-2")
+        _certs(certs, "--revoke", "detector-2")
+        _reload(stack.router, stack.endpoint)
+        assert not _works(stack.endpoint, held, "detector-2")
+        stack.reset(4400)
+        res = stack.pick("cylinder", place_back=False)
+        assert res.success, res.error
+        assert stack.lifted("cylinder") > 0.08
+        assert all(p.alive() for p in stack.procs()), "a service died at the reload"
+    finally:
+        stack.close()
