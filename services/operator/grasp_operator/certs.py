@@ -248,11 +248,7 @@ def _new_ca(out: Path, ca_name: str, days: int):
 
 def _revoke(out: Path, name: str) -> None:
     """Delete an identity's files and note it (and its certificate's serial) in revoked.txt."""
-    if name == "router":
-        raise ValueError("identity 'router' cannot be revoked (rotate it with --rotate router)")
     cert = _load(out / f"{name}.pem", "cert")
-    if cert is None and name not in identities_in(out):
-        raise ValueError(f"--revoke {name}: no such identity in {out}")
     serial = f"{cert.serial_number:x}" if cert is not None else "-"
     for ext in ("pem", "key", "password"):
         (out / f"{name}.{ext}").unlink(missing_ok=True)
@@ -293,6 +289,14 @@ def _wanted(out: Path, names: list[str], rotate: list[str], revoke: list[str]) -
             raise ValueError(f"--rotate {n}: no such identity in {out} (add it with --name {n})")
         if n in revoke:
             raise ValueError(f"identity {n!r}: --rotate and --revoke at once")
+    for n in revoke:  # checked before anything is deleted
+        if n == "router":
+            raise ValueError("identity 'router' cannot be revoked (rotate it: --rotate router)")
+        if n in names:
+            raise ValueError(f"identity {n!r}: --name and --revoke at once")
+        if n not in identities_in(out):
+            was = "was already revoked" if n in gone else "does not exist"
+            raise ValueError(f"--revoke {n}: identity {n!r} {was} in {out}")
     return [n for n in wanted if n not in revoke]
 
 
@@ -315,10 +319,15 @@ def make_certs(
     out.mkdir(parents=True, exist_ok=True)
     os.chmod(out, 0o700)
     wanted = _wanted(out, names, rotate, revoke)
+    ca = None if new_ca else _load_ca(out, days)
+    if ca is None and not new_ca and (rotate or revoke) and (out / "ca.pem").is_file():
+        raise ValueError(
+            f"{out}: no usable CA key (ca.key missing, made before it was kept, or expiring), "
+            "which --rotate/--revoke need; --new-ca re-issues every identity instead"
+        )
     for n in revoke:
         _revoke(out, n)
     _unrevoke(out, names)
-    ca = None if new_ca else _load_ca(out, days)
     ca_state = "kept" if ca else "made"
     if ca is None:
         ca = _new_ca(out, ca_name, days)
@@ -332,7 +341,7 @@ def make_certs(
         _issue(out, n, ca, hosts or own or list(security.DEFAULT_HOSTS), days)
         (rotated if n in rotate or old is not None else made).append(n)
     _router_files(out, wanted, mounted_at)
-    changed = ca_state == "kept" and bool(made or rotated or revoke)  # a router may be running
+    changed = bool(rotated or revoke or (made and ca_state == "kept"))  # for a running router
     return {
         "out": str(out),
         "identities": wanted,

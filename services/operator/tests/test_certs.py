@@ -114,16 +114,26 @@ def test_revoke_removes_the_identity_until_it_is_named_again(tmp_path):
     assert "detector-2" in back["made"] and security.revoked_in(tmp_path) == ["angle"]
     with pytest.raises(ValueError, match="cannot be revoked"):
         make_certs(tmp_path, revoke=["router"])
-    with pytest.raises(ValueError, match="no such identity"):
+    with pytest.raises(ValueError, match="does not exist"):
         make_certs(tmp_path, revoke=["detector-7"])
+    with pytest.raises(ValueError, match="already revoked"):
+        make_certs(tmp_path, revoke=["angle"])
+    before = _files(tmp_path)
+    with pytest.raises(ValueError, match="at once"):
+        make_certs(tmp_path, names=["detector-2"], revoke=["detector-2"])
+    with pytest.raises(ValueError, match="does not exist"):  # nothing is deleted first
+        make_certs(tmp_path, revoke=["detector-2", "detector-7"])
+    assert _files(tmp_path) == before
 
 
 def test_a_directory_without_the_ca_key_or_with_new_ca_is_reissued_whole(tmp_path):
     make_certs(tmp_path)
     before = _files(tmp_path)
     (tmp_path / "ca.key").unlink()  # made before the CA key was kept
+    with pytest.raises(ValueError, match="no usable CA key"):  # not a silent re-issue of all
+        make_certs(tmp_path, rotate=["planner"])
     res = make_certs(tmp_path)
-    assert res["ca"] == "made" and res["kept"] == []
+    assert res["ca"] == "made" and res["kept"] == [] and res["reload"]
     after = _files(tmp_path)
     assert all(after[n] != before[n] for n in ("ca.pem", "router.key", "planner.password"))
     res = make_certs(tmp_path, new_ca=True)
