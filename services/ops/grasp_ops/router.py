@@ -69,7 +69,10 @@ def serve(build: Callable[[], zenoh.Config], banner: str) -> int:
     session, svc = _open(build)
     log.info("grasp-router up (%s)", banner)
     while True:
-        wake.wait()
+        # a timed wait: a signal that lands on one of zenoh's threads does not interrupt an
+        # untimed one, and Python runs the handler only when the main thread wakes
+        while not wake.wait(0.2):
+            pass
         wake.clear()
         if stop.is_set():
             break
