@@ -10,10 +10,12 @@ import signal
 import time
 
 import pytest
+import zenoh
 
 from grasp_ops.launch import free_port
 from grasp_ops.stack import Stack
 from grasp_ops.supervise import Child, Policy
+from grasp_runtime.config import make_config
 
 
 def _ends(child: Child, policy: Policy, times: list[float]) -> list[tuple[int, str]]:
@@ -113,3 +115,19 @@ def test_a_killed_process_is_restarted_after_its_backoff_then_given_up(router_st
         "gave_up": True,
         "events": router.events,
     }
+
+
+def test_a_sighup_reloads_the_router_in_place(router_stack, tmp_path):
+    """grasp-router's SIGHUP (how `grasp certs --rotate/--revoke` take effect): same pid,
+    a new session on the same port, and the supervisor sees nothing to restart."""
+    stack = router_stack
+    router = stack.child("router")
+    pid, log = router.pid, tmp_path / "router.log"
+    os.kill(pid, signal.SIGHUP)
+    _wait(lambda: "grasp-router reloaded" in log.read_text(), 15, "the reload")
+    for _ in range(10):
+        stack.supervise()
+        time.sleep(0.1)
+    assert router.pid == pid and router.events == []
+    with zenoh.open(make_config(connect=[stack.endpoint], connect_timeout=5)) as s:
+        assert s.info.routers_zid()
