@@ -13,9 +13,14 @@
 # shares no disk with the angle container, so the checkpoint travels as bytes on the bus; the
 # served model id changes and a pick succeeds after it); the detector swapped for the classic one; the detector crashed (its
 # process SIGKILLed from the host) and brought back by the restart policy; two detector
-# replicas; `down` within 10 s with no container killed; then docker-compose.secure.yml
-# (certificates made by the operator image): a pick, and plain TCP refused. Last line: a JSON
-# summary.
+# replicas; `down` within 10 s with no container killed. All of it on the SECURE DEFAULT
+# (no override but the local router image): grasp-certs makes the certificates on first start
+# and keeps them on every later start (the CA is the same at the end), the router refuses
+# plain TCP, `grasp-operator status` works with no flag, and least privilege holds (each
+# container mounts only its own identity's volume and sees only its files; the detector's
+# cannot read the planner's key and finds no planner file anywhere). Then the open bus by
+# name (docker-compose.open.yml): up, healthy, status over plain TCP, the warning printed.
+# Last line: a JSON summary.
 # Everything runs on container networks this test creates; it stops only what it started.
 set -euo pipefail
 cd "$(dirname "$0")/.."
@@ -102,9 +107,10 @@ SERVICE_PID=$!
 export DOCKER_HOST=unix://$RUN/podman.sock COMPOSE_PROJECT_NAME=$PROJECT
 for _ in $(seq 100); do [ -S "$RUN/podman.sock" ] && break; sleep 0.1; done
 compose() { docker-compose -f docker-compose.yml -f docker-compose.local.yml "$@"; }
-# (scompose adds docker-compose.secure.yml after these, so its router command wins)
-cleanup() {
-  compose --profile classic --profile cli down --timeout 10 >/dev/null 2>&1 || true
+# (ocompose adds docker-compose.open.yml after these, so its router command wins)
+ocompose() { compose -f docker-compose.open.yml "$@"; }
+cleanup() {  # -v: the certificate volumes too
+  compose --profile classic --profile cli down -v --timeout 10 >/dev/null 2>&1 || true
   kill "$SERVICE_PID" 2>/dev/null || true
   wait "$SERVICE_PID" 2>/dev/null || true
   rm -rf "$RUN"
@@ -123,7 +129,8 @@ wait_healthy() {  # every running container of the project healthy, within $1 s
     sleep 2
   done
 }
-grasp() { compose run --rm -T grasp-operator "$@"; }
+orun() { compose run --rm -T --no-deps "$@"; }  # the init ran at `up` (it would run again)
+grasp() { orun grasp-operator "$@"; }
 pick() { grasp --json pick "$1" --no-place 2>>"$RUN/picks.err" | tail -1 |
   python3 -c "import json,sys; d=json.load(sys.stdin); print('true' if d.get('success') else 'false')"; }
 
@@ -133,9 +140,52 @@ t_up=$(now)
 compose up -d --no-build >&2
 wait_healthy 240
 up_s=$(since "$t_up")
-grasp status >&2
+certs_log=$(compose logs --no-color grasp-certs 2>&1)
+log "init: $(echo "$certs_log" | grep -o 'grasp-certs: .*' | tail -1)"
+# the operator's first command as the README has it: no flag (the init runs again, keeps all)
+status_ok=false
+compose run --rm -T grasp-operator status >&2 && status_ok=true
+ca_sum() { orun --entrypoint sha256sum grasp-operator /certs/ca.pem | cut -c1-64; }
+ca0=$(ca_sum)
+# plain TCP to the secure router is refused (exit 3: the bus did not answer)
+plain_refused=false; code=0
+orun -e GRASP_SECURE_DIR= -e GRASP_ZENOH_CONNECT=tcp/zenoh:7447 \
+  grasp-operator --connect-timeout 3 status >/dev/null 2>&1 || code=$?
+[ "$code" = 3 ] && plain_refused=true
+router_secure=false
+compose logs --no-color zenoh 2>&1 | grep -q "secure: TLS + mTLS" && router_secure=true
+secure_default=false
+if [ "$status_ok" = true ] && [ "$plain_refused" = true ] && [ "$router_secure" = true ] &&
+  echo "$certs_log" | grep -q "made a new CA"; then secure_default=true; fi
+log "secure default: $secure_default (status $status_ok, plain TCP refused $plain_refused, router $router_secure)"
+
+# --- least privilege: each container its own identity's volume and files, nothing else ------
+least_privilege_ok=true
+expect_files() {  # the files an identity's /certs holds (grasp_operator.certs_init.files_of)
+  local own="ca.pem $1.key $1.password $1.pem"
+  [ "$1" = router ] && own="$own access_control.json5 usrpwd.txt zenohd.json5"
+  echo "$own" | tr ' ' '\n' | sort | tr '\n' ' '
+}
+for c in $(ctrs); do
+  svc=$(podman inspect -f '{{index .Config.Labels "com.docker.compose.service"}}' "$c")
+  ident=${svc#grasp-}; ident=${ident%-classic}; [ "$svc" = zenoh ] && ident=router
+  vols=$(podman inspect -f '{{range .Mounts}}{{.Name}} {{end}}' "$c" | tr ' ' '\n' | grep _certs || true)
+  files=$(podman exec --user 0 "$c" ls -A /certs | sort | tr '\n' ' ')
+  if [ "$vols" != "${PROJECT}_certs-$ident" ] || [ "$files" != "$(expect_files "$ident")" ]; then
+    log "least privilege: $svc mounts [$vols] and sees [$files]"; least_privilege_ok=false
+  fi
+done
+det=$(ctr_of grasp-detector)
+if podman exec "$det" cat /certs/planner.key >/dev/null 2>&1; then
+  log "least privilege: the detector's container read the planner's key"; least_privilege_ok=false
+fi
+found=$(podman exec --user 0 "$det" find / \( -path /proc -o -path /sys \) -prune -o \
+  \( -name 'planner.key' -o -name 'planner.pem' -o -name 'planner.password' -o -name usrpwd.txt \) \
+  -print 2>/dev/null || true)
+[ -z "$found" ] || { log "least privilege: the detector's container holds $found"; least_privilege_ok=false; }
+log "least privilege: $least_privilege_ok"
 # the operator image runs every `grasp` command: each one's code imports, certs runs offline
-compose run --rm -T --entrypoint python grasp-operator -c "import grasp_operator.acquire, \
+orun --entrypoint python grasp-operator -c "import grasp_operator.acquire, grasp_operator.certs_init, \
 grasp_operator.bench.pick, grasp_operator.bench.faults, grasp_operator.certs, grasp_angle.train" >&2
 # the served detector image holds what serves, not what trains (grasp_detector_train)
 detector_no_train=false
@@ -182,14 +232,14 @@ try:
 finally:
     s.close()
 '
-angle() { compose run --rm -T --entrypoint python grasp-operator -c "$ANGLE_PY" "$@" 2>>"$RUN/angle.err" | tail -1; }
+angle() { orun --entrypoint python grasp-operator -c "$ANGLE_PY" "$@" 2>>"$RUN/angle.err" | tail -1; }
 acq=/work/out/compose/acq
 retrain_ok=false; retrain_pick=false; shipped=""; weak=""; retrained=""; restored=""
 t_retrain=$(now)
 rm -rf out/compose/acq
 if shipped=$(angle served /work/out/compose/shipped_rgb.pt) &&
   grasp --json acquire --n 40 --test 20 --seed 61000 --out "$acq/data" --no-progress >"$RUN/acquire.json" &&
-  compose run --rm -T --entrypoint python grasp-operator -m grasp_angle.train --input rgb \
+  orun --entrypoint python grasp-operator -m grasp_angle.train --input rgb \
     --epochs 10 --data "$acq/data" --out "$acq/weak" --export "$acq/weak_rgb.pt" --no-progress >&2 &&
   weak=$(angle reload "$acq/weak_rgb.pt") &&
   grasp --json retrain-angle --data "$acq/data" --epochs 30 --out "$acq/run" >"$RUN/retrain.json"; then
@@ -250,6 +300,10 @@ for k in 0 1; do
 done
 n_det=$(ctr_of grasp-detector | wc -l)
 [ "$n_det" = 2 ] || replicas_ok=false
+# every `up` above ran the init again: it kept the certificates
+certs_kept=false
+[ "$(ca_sum)" = "$ca0" ] && [ -n "$ca0" ] && certs_kept=true
+log "certificates kept across $(compose logs --no-color grasp-certs 2>&1 | grep -c 'kept the CA') reruns: $certs_kept"
 
 # --- down: within 10 s of SIGTERM, none killed ------------------------------------------------
 ids=$(ctrs)
@@ -266,27 +320,14 @@ done
 compose down --timeout 10 >&2
 left=$(ctrs -a | wc -l)
 
-# --- secure mode in containers: docker-compose.secure.yml with certificates from the image ---
-certs=$RUN/certs
-mkdir -p "$certs" && chown 10001 "$certs"  # the images' user owns its 0600 keys
-podman run --rm -v "$certs:/certs" zgrasp/grasp-operator:0.1.0 certs --out /certs >/dev/null
-export GRASP_CERTS=$certs
-scompose() { compose -f docker-compose.secure.yml "$@"; }
-scompose up -d --no-build >&2
-secure_ok=false; plain_refused=false
-if wait_healthy 240; then
-  scompose run --rm -T grasp-operator status >&2
-  scompose run --rm -T grasp-operator reset --seed 7500 >/dev/null
-  r=$(scompose run --rm -T grasp-operator --json pick toroid --no-place 2>>"$RUN/picks.err" | tail -1)
-  secure_ok=$(echo "$r" | python3 -c "import json,sys; print('true' if json.load(sys.stdin).get('success') else 'false')")
-  # plain TCP to the secure router is refused (exit 3: the bus did not answer)
-  code=0
-  scompose run --rm -T -e GRASP_SECURE_DIR= -e GRASP_ZENOH_CONNECT=tcp/zenoh:7447 \
-    grasp-operator --connect-timeout 3 status >/dev/null 2>&1 || code=$?
-  [ "$code" = 3 ] && plain_refused=true
-fi
-log "secure pick: $secure_ok, plain TCP refused: $plain_refused"
-scompose down --timeout 10 >&2
+# --- the open bus, only by name: docker-compose.open.yml ----------------------------------------
+ocompose up -d --no-build >&2
+open_ok=false
+if wait_healthy 240 && ocompose run --rm -T grasp-operator status >&2 &&
+  ocompose logs --no-color grasp-certs 2>&1 | grep -q "OPEN bus" &&
+  ocompose logs --no-color zenoh 2>&1 | grep -q "OPEN bus"; then open_ok=true; fi
+log "open override: $open_ok"
+ocompose down -v --timeout 10 >&2
 
 sizes=$(for t in base router grasp-sim grasp-detector grasp-angle grasp-planner grasp-operator; do
   img=zgrasp/$t:0.1.0
@@ -294,7 +335,8 @@ sizes=$(for t in base router grasp-sim grasp-detector grasp-angle grasp-planner 
 done)
 python3 - "$build_s" "$up_s" "$down_s" "$swap_ok" "$restart_ok" "$replicas_ok" "$killed" "$left" \
   "${picks[cylinder]}" "${picks[parallelepiped]}" "${picks[toroid]}" "{${sizes%,}}" \
-  "$secure_ok" "$plain_refused" "$retrain_ok" "$retrain_s" "$detector_no_train" <<'EOF'
+  "$secure_default" "$plain_refused" "$retrain_ok" "$retrain_s" "$detector_no_train" \
+  "$least_privilege_ok" "$certs_kept" "$open_ok" <<'EOF'
 import json, sys
 a = sys.argv[1:]
 picks = {"cylinder": a[8] == "true", "parallelepiped": a[9] == "true", "toroid": a[10] == "true"}
@@ -303,14 +345,20 @@ out = {
     "build_s": float(a[0]), "up_s": float(a[1]), "picks": picks,
     "swap_ok": a[3] == "true", "restart_ok": a[4] == "true", "replicas_ok": a[5] == "true",
     "down_s": float(a[2]), "killed": int(a[6]), "left_running": int(a[7]),
-    "secure_pick_ok": a[12] == "true", "secure_plain_tcp_refused": a[13] == "true",
+    "secure_default": a[12] == "true", "secure_plain_tcp_refused": a[13] == "true",
+    "secure_pick_ok": all(picks.values()),  # every pick above ran on the secure default
+    "least_privilege_ok": a[17] == "true", "certs_kept": a[18] == "true",
+    "open_override_ok": a[19] == "true",
     "retrain_ok": a[14] == "true", "retrain_s": float(a[15]),
     "detector_image_without_training": a[16] == "true",
+    # "audit_ok": issue 32 item 3 (helper s2's audit) -- the lead adds it here after merging
 }
 ok = (all(picks.values()) and out["swap_ok"] and out["restart_ok"] and out["replicas_ok"]
       and out["retrain_ok"] and out["detector_image_without_training"]
       and out["down_s"] < 10 and out["killed"] == 0 and out["left_running"] == 0
-      and out["secure_pick_ok"] and out["secure_plain_tcp_refused"])
+      and out["secure_default"] and out["secure_plain_tcp_refused"]
+      and out["least_privilege_ok"] and out["certs_kept"] and out["open_override_ok"])
+      # and out["audit_ok"]: the lead adds it with s2's audit
 print(json.dumps({"ok": ok, **out}))
 sys.exit(0 if ok else 1)
 EOF

@@ -8,7 +8,9 @@ export MUJOCO_GL=${MUJOCO_GL:-egl}
 .venv/bin/ruff format --check .
 if command -v docker-compose >/dev/null 2>&1; then
   docker-compose -f docker-compose.yml config -q && echo "docker-compose.yml: valid"
-  docker-compose -f docker-compose.yml -f docker-compose.secure.yml config -q && echo "docker-compose.secure.yml: valid"
+  docker-compose -f docker-compose.yml -f docker-compose.open.yml config -q && echo "docker-compose.open.yml: valid"
+  docker-compose -f docker-compose.yml -f docker-compose.local.yml -f docker-compose.open.yml config -q &&
+    echo "docker-compose.local.yml (+ open): valid"
 else
   echo "docker-compose not installed: compose file not validated" >&2
   [ "${CI:-}" = true ] && exit 1

@@ -6,6 +6,11 @@ compose file stays hand-written (it carries comments, profiles and overrides peo
 is *checked* against this table: ``python -m grasp_ops.wiring`` (and services/ops/tests)
 fails when its images, Dockerfiles, dependencies, ENTRYPOINTs, HEALTHCHECKs or console
 scripts drift from it. The bus names themselves are the contract's (grasp_bus.keys.SERVICES).
+
+It also checks that compose is secure by default with least privilege: every row's container
+waits for the one-shot ``grasp-certs`` init, talks TLS with ``GRASP_SECURE_DIR=/certs`` and
+mounts exactly one certificate volume, its own identity's (``certs-<name>``, read-only);
+only the init mounts them all; docker-compose.open.yml turns every one of them open.
 """
 
 from __future__ import annotations
@@ -18,8 +23,12 @@ from dataclasses import dataclass
 from pathlib import Path
 
 from grasp_bus import keys
+from grasp_runtime import security
 
 ROUTER_COMPOSE = "zenoh"  # the router's compose service (other rows depend on it by this name)
+INIT = "grasp-certs"  # the one-shot init that makes the certificates (grasp_operator.certs_init)
+INIT_DONE = {"condition": "service_completed_successfully"}
+MASTER_VOLUME = "certs"  # the whole set: the init's own volume, nobody else's
 
 
 @dataclass(frozen=True)
@@ -92,6 +101,11 @@ def wire(name: str) -> Wire:
     return next(w for w in WIRING if w.name == name)
 
 
+def certs_volume(identity: str) -> str:
+    """The named volume that holds one identity's files (mounted by its containers only)."""
+    return f"{MASTER_VOLUME}-{identity}"
+
+
 # --- the minimal YAML reader (PyYAML is not a dependency) ---------------------------------
 
 
@@ -145,7 +159,7 @@ def _flow(text: str, anchors: dict[str, object]) -> object:
 def parse_compose(text: str) -> dict:
     """Read a compose file: the subset of YAML ours use (PyYAML is not a dependency).
 
-    Block and flow maps, flow lists of scalars, anchors (``&a``), aliases (``*a``) and merges
+    Block and flow maps, block and flow lists of scalars, anchors (``&a``), aliases (``*a``) and merges
     (``<<: *a``); anything else is a ValueError naming the line, so the check never passes on
     a file it misread.
     """
@@ -155,6 +169,16 @@ def parse_compose(text: str) -> dict:
         if line.strip():
             lines.append((n, len(line) - len(line.lstrip(" ")), line.strip()))
     anchors: dict[str, object] = {}
+
+    def items(i: int, indent: int) -> tuple[list, int]:
+        out = []
+        while i < len(lines) and lines[i][1] == indent and lines[i][2].startswith("- "):
+            item = lines[i][2][2:].strip()
+            if item[:1] not in "\"'[{" and (": " in item or item.endswith(":")):
+                raise ValueError(f"line {lines[i][0]}: unsupported YAML (a map in a list)")
+            out.append(_flow(item, anchors))
+            i += 1
+        return out, i
 
     def block(i: int, indent: int) -> tuple[dict, int]:
         explicit: dict = {}
@@ -169,6 +193,8 @@ def parse_compose(text: str) -> dict:
                 anchor, _, rest = rest[1:].partition(" ")
             if rest:
                 val = _flow(rest, anchors)
+            elif i < len(lines) and lines[i][1] > indent and lines[i][2].startswith("- "):
+                val, i = items(i, lines[i][1])
             elif i < len(lines) and lines[i][1] > indent:
                 val, i = block(i, lines[i][1])
             else:
@@ -228,12 +254,71 @@ def _check_wire(w: Wire, services: dict, root: Path) -> list[str]:
         built = (svc.get("build") or {}).get("dockerfile", "")
         if built != w.dockerfile:
             bad.append(f"docker-compose.yml {compose}: dockerfile {built!r}, not {w.dockerfile!r}")
-        deps = sorted(svc.get("depends_on") or [])
-        want = sorted(wire(d).compose for d in w.depends_on)
-        if deps != want:
-            bad.append(f"docker-compose.yml {compose}: depends_on {deps}, the table says {want}")
+        deps = svc.get("depends_on") or []
+        want = sorted([wire(d).compose for d in w.depends_on] + [INIT])
+        if sorted(deps) != want:
+            bad.append(
+                f"docker-compose.yml {compose}: depends_on {sorted(deps)}, the table says {want}"
+            )
+        elif not isinstance(deps, dict) or deps[INIT] != INIT_DONE:
+            bad.append(f"docker-compose.yml {compose}: depends_on {INIT} without {INIT_DONE}")
+        bad += _check_secure(w, compose, svc)
     if w.dockerfile:
         bad += _check_image(w, root)
+    return bad
+
+
+def _check_secure(w: Wire, compose: str, svc: dict) -> list[str]:
+    """Secure by default, least privilege: TLS, /certs, and only its own identity's volume."""
+    bad = []
+    env = svc.get("environment") or {}
+    if env.get("GRASP_SECURE_DIR") != "/certs":
+        bad.append(f"docker-compose.yml {compose}: GRASP_SECURE_DIR is not /certs (open bus)")
+    if not str(env.get("GRASP_ZENOH_CONNECT", "")).startswith("tls/"):
+        bad.append(f"docker-compose.yml {compose}: GRASP_ZENOH_CONNECT is not tls/...")
+    certs = [v for v in svc.get("volumes") or [] if v.startswith(MASTER_VOLUME)]
+    want = [f"{certs_volume(w.name)}:/certs:ro"]
+    if certs != want:
+        bad.append(f"docker-compose.yml {compose}: certificate volumes {certs}, not {want}")
+    return bad
+
+
+def _check_init(services: dict, top_volumes: dict) -> list[str]:
+    """The init: the operator image, every identity's volume, each declared once."""
+    init, op = services.get(INIT) or {}, wire("operator")
+    if not init:
+        return [f"docker-compose.yml: no service {INIT} (certificates on first start)"]
+    bad = []
+    if init.get("image") != op.image:
+        bad.append(f"docker-compose.yml {INIT}: image {init.get('image')}, not {op.image}")
+    want = {f"{MASTER_VOLUME}:/certs"} | {
+        f"{certs_volume(w.name)}:/identities/{w.name}" for w in WIRING
+    }
+    if set(init.get("volumes") or []) != want:
+        bad.append(f"docker-compose.yml {INIT}: volumes {init.get('volumes')}, not {sorted(want)}")
+    names = {MASTER_VOLUME} | {certs_volume(w.name) for w in WIRING}
+    if not names <= set(top_volumes):
+        bad.append(f"docker-compose.yml: volumes {sorted(names - set(top_volumes))} undeclared")
+    if {w.name for w in WIRING} != set(security.IDENTITIES):
+        bad.append(f"grasp_runtime.security.IDENTITIES {security.IDENTITIES} vs the table")
+    return bad
+
+
+def _check_open(root: Path, services: dict) -> list[str]:
+    """docker-compose.open.yml: the open bus by name, for every service that is secure."""
+    name = "docker-compose.open.yml"
+    opened = parse_compose((root / name).read_text()).get("services") or {}
+    bad = []
+    if (opened.get(INIT) or {}).get("command") != ["--open"]:
+        bad.append(f"{name}: {INIT} does not run --open (it would make certificates)")
+    for s, svc in services.items():
+        if "GRASP_SECURE_DIR" not in (svc.get("environment") or {}):
+            continue
+        env = (opened.get(s) or {}).get("environment") or {}
+        if env.get("GRASP_SECURE_DIR") != "" or not env.get("GRASP_ZENOH_CONNECT", "").startswith(
+            "tcp/"
+        ):
+            bad.append(f"{name}: {s} stays secure (GRASP_SECURE_DIR '' and tcp/ connect)")
     return bad
 
 
@@ -243,8 +328,9 @@ def drift(root: Path) -> list[str]:
     names = tuple(w.name for w in WIRING if w is not ROUTER)
     if names != keys.SERVICES or tuple(STACK_MODULES) != keys.NEEDED:
         bad.append(f"grasp_bus.keys: SERVICES {keys.SERVICES} / NEEDED {keys.NEEDED} vs {names}")
-    services = parse_compose((root / "docker-compose.yml").read_text()).get("services") or {}
-    known = {c for w in WIRING for c in (w.compose, *w.variants)} | set(BUILD_ONLY)
+    doc = parse_compose((root / "docker-compose.yml").read_text())
+    services = doc.get("services") or {}
+    known = {c for w in WIRING for c in (w.compose, *w.variants)} | set(BUILD_ONLY) | {INIT}
     bad += [
         f"docker-compose.yml: service {s} is not in the table" for s in services if s not in known
     ]
@@ -254,11 +340,16 @@ def drift(root: Path) -> list[str]:
         built = ((services.get(name) or {}).get("build") or {}).get("dockerfile")
         if built != dockerfile:
             bad.append(f"docker-compose.yml {name}: dockerfile {built!r}, not {dockerfile!r}")
-    for override in ("docker-compose.secure.yml", "docker-compose.local.yml"):
+    bad += _check_init(services, doc.get("volumes") or {})
+    bad += _check_open(root, services)
+    for override in ("docker-compose.open.yml", "docker-compose.local.yml"):
         named = parse_compose((root / override).read_text()).get("services") or {}
         bad += [f"{override}: service {s} is not in the table" for s in named if s not in known]
     local = parse_compose((root / "docker-compose.local.yml").read_text())["services"]
     router = (local.get(ROUTER_COMPOSE) or {}).get("build", {}).get("dockerfile")
+    cmd = " ".join((local.get(ROUTER_COMPOSE) or {}).get("command") or [])
+    if "--secure /certs" not in cmd or "tls/" not in cmd:
+        bad.append(f"docker-compose.local.yml: the router's command {cmd!r} is not secure")
     if router != "docker/router.Dockerfile":
         bad.append(f"docker-compose.local.yml: the router is built from {router!r}")
     else:

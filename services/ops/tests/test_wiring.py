@@ -54,8 +54,8 @@ def _edit(path: Path, old: str, new: str) -> None:
         ),
         (
             "docker-compose.yml",
-            "depends_on: [zenoh]",
-            "depends_on: [zenoh, grasp-sim]",
+            "x-after-certs: &after-certs\n",
+            "x-after-certs: &after-certs\n  grasp-sim: {condition: service_started}\n",
             "depends_on",
         ),
         (
@@ -88,7 +88,7 @@ def _edit(path: Path, old: str, new: str) -> None:
             "grasp_angle.cli:main",
             "grasp-angle",
         ),
-        ("docker-compose.secure.yml", "  grasp-angle:\n", "  grasp-angel:\n", "grasp-angel is not"),
+        ("docker-compose.open.yml", "  grasp-angle:\n", "  grasp-angel:\n", "grasp-angel is not"),
         (
             "docker/router.Dockerfile",
             '"router"]',
@@ -103,6 +103,70 @@ def test_drift_is_named(tree, file, old, new, says):
     assert problems and any(says in p for p in problems), problems
 
 
+@pytest.mark.parametrize(
+    "file,old,new,says",
+    [
+        # least privilege: a service that mounts another identity's volume, or a second one
+        (
+            "docker-compose.yml",
+            'volumes: ["certs-detector:/certs:ro"]\n    # Faster',
+            'volumes: ["certs-planner:/certs:ro"]\n    # Faster',
+            "grasp-detector: certificate volumes ['certs-planner:/certs:ro']",
+        ),
+        (
+            "docker-compose.yml",
+            '"certs-angle:/certs:ro"',
+            '"certs-angle:/certs:ro", "certs-planner:/p:ro"',
+            "grasp-angle: certificate volumes",
+        ),
+        (
+            "docker-compose.yml",
+            "      - certs-planner:/identities/planner\n",
+            "",
+            "grasp-certs: volumes",
+        ),
+        ("docker-compose.yml", "  certs-sim:\n", "", "undeclared"),
+        # secure by default: TLS, /certs, and after the init has finished
+        (
+            "docker-compose.yml",
+            "GRASP_ZENOH_CONNECT: tls/zenoh",
+            "GRASP_ZENOH_CONNECT: tcp/zenoh",
+            "not tls",
+        ),
+        (
+            "docker-compose.yml",
+            "grasp-certs: {condition: service_completed_successfully}\n\nx-secure",
+            "grasp-certs: {condition: service_started}\n\nx-secure",
+            "without",
+        ),
+        (
+            "docker-compose.yml",
+            "  grasp-certs:\n    # one-shot",
+            "  grasp-cert:\n    # one",
+            "no service grasp-certs",
+        ),
+        # the open bus only by name, and then for every service
+        (
+            "docker-compose.open.yml",
+            "  grasp-planner:\n    environment: *open\n",
+            "",
+            "grasp-planner stays secure",
+        ),
+        ("docker-compose.open.yml", 'command: ["--open"]', "command: []", "--open"),
+        ("docker-compose.local.yml", '"--secure", "/certs", ', "", "is not secure"),
+    ],
+)
+def test_insecure_wiring_is_named(tree, file, old, new, says):
+    _edit(tree / file, old, new)
+    problems = wiring.drift(tree)
+    assert problems and any(says in p for p in problems), problems
+
+
+def test_parser_reads_block_lists():
+    doc = wiring.parse_compose("s:\n  volumes:\n    - a:/b\n    - 'c:/d:ro'\n  x: 1\n")
+    assert doc == {"s": {"volumes": ["a:/b", "c:/d:ro"], "x": "1"}}
+
+
 def test_parser_reads_anchors_merges_and_flow_values():
     doc = wiring.parse_compose(
         'x-a: &a\n  depends_on: [zenoh]\n  env: {K: "v # not a comment", L: 2}\n'
@@ -112,7 +176,9 @@ def test_parser_reads_anchors_merges_and_flow_values():
     assert doc["x-a"]["env"] == {"K": "v # not a comment", "L": "2"}
 
 
-@pytest.mark.parametrize("text", ["services:\n  - a\n", "a: 1\n    b: 2\n", "just text\n"])
+@pytest.mark.parametrize(
+    "text", ["services:\n  - a: 1\n", "s:\n  - a\n    b: 2\n", "a: 1\n    b: 2\n", "just text\n"]
+)
 def test_parser_refuses_what_it_cannot_read(text):
     with pytest.raises(ValueError, match="line"):
         wiring.parse_compose(text)
