@@ -221,7 +221,7 @@ def test_the_committed_rules_are_the_generated_ones():
 
 
 def test_the_official_routers_secure_config_serves_tls_clients(certs, tmp_path):
-    """zenohd.json5 (docker-compose.secure.yml) is a config zenoh accepts, with the rules on."""
+    """zenohd.json5 (compose's router config) is a config zenoh accepts, with the rules on."""
     from grasp_ops.launch import free_port
 
     port = free_port()
