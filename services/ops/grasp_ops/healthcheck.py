@@ -7,6 +7,7 @@ replica's health is its own, not a sibling's). Exit 0 healthy, 1 not, with the r
 
 from __future__ import annotations
 
+import argparse
 import os
 import sys
 from pathlib import Path
@@ -21,15 +22,19 @@ from grasp_runtime.server import INSTANCE_FILE_ENV
 
 def main(argv: list[str] | None = None) -> int:
     """Ask this container's service instance for its health."""
-    argv = sys.argv[1:] if argv is None else argv
+    p = argparse.ArgumentParser(
+        prog="python -m grasp_ops.healthcheck", description=__doc__.split("\n\n")[0]
+    )
+    p.add_argument("service", nargs="?", help="the service this container runs (checked)")
+    want = p.parse_args(sys.argv[1:] if argv is None else argv).service
     path = os.environ.get(INSTANCE_FILE_ENV, "/tmp/grasp-instance")
     try:
         name, instance = Path(path).read_text().split()
     except (OSError, ValueError):
         print(f"unhealthy: no instance file {path} yet (still starting?)", file=sys.stderr)
         return 1
-    if argv and argv[0] != name:
-        print(f"unhealthy: {path} names {name}, not {argv[0]}", file=sys.stderr)
+    if want and want != name:
+        print(f"unhealthy: {path} names {name}, not {want}", file=sys.stderr)
         return 1
     try:
         with zenoh.open(make_config(connect_timeout=3, process=name)) as s:

@@ -15,6 +15,7 @@ only the init mounts them all; docker-compose.open.yml turns every one of them o
 
 from __future__ import annotations
 
+import argparse
 import json
 import re
 import sys
@@ -361,8 +362,10 @@ def drift(root: Path) -> list[str]:
 
 def main(argv: list[str] | None = None) -> int:
     """Print the table; check the compose files against it (exit 1 on drift)."""
-    argv = sys.argv[1:] if argv is None else argv
-    root = Path(argv[0]) if argv else Path.cwd()
+    p = argparse.ArgumentParser(prog="python -m grasp_ops.wiring", description=main.__doc__)
+    p.add_argument("root", nargs="?", type=Path, default=Path.cwd(),
+                   help="the repository root holding docker-compose.yml (default: here)")  # fmt: skip
+    root = p.parse_args(sys.argv[1:] if argv is None else argv).root
     for w in WIRING:
         deps = ",".join(w.depends_on) or "-"
         print(f"{w.name:<9} {w.module:<20} {w.compose:<15} {w.image:<28} after {deps}")
