@@ -406,7 +406,7 @@ def test_angle_replicas_share_the_work_and_survive_one_frozen(router, session, t
             assert time.monotonic() < deadline and all(p.alive() for p in procs)
             time.sleep(0.2)
         crop = Image.from_array(np.full((50, 50, 3), 128, np.uint8))
-        crop_req = AngleRequest(image=crop)
+        crop_req = AngleRequest(image=crop, box=[0.0, 0.0, 50.0, 50.0])  # the whole image
 
         def answered():
             out = {}
