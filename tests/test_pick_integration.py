@@ -86,7 +86,9 @@ class TruthDetector:
         self.session, self.target, self.withhold = session, target, withhold
         self.replies: list[list[str]] = []  # the labels answered, request by request
         limit = limits.request_limit("detector", "detect")
-        handlers = {"detect": Handler(DetectRequest, self.detect, max_payload=limit)}
+        # the planner asks on the arm's lane (detect-priority); other clients on detect
+        handler = Handler(DetectRequest, self.detect, max_payload=limit)
+        handlers = {"detect": handler, "detect-priority": handler}
         self.service = Service(session, "detector", handlers)
 
     @staticmethod

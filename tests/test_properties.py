@@ -73,12 +73,15 @@ TARGETS = [
     ("sim", "trace", m.TraceRequest, 0.5),
     ("sim", "stop", m.StopRequest, 0.5),
     ("sim", "state", m.StateRequest, 0.5),
+    ("sim", "audit", m.AuditRequest, 0.5),
     ("sim", "health", m.HealthRequest, 0.5),
-    ("detector", "detect", m.DetectRequest, 3.0),
+    ("detector", "detect", m.DetectRequest, 2.0),
+    ("detector", "detect-priority", m.DetectRequest, 1.0),
     ("detector", "health", m.HealthRequest, 0.5),
     ("angle", "estimate", m.AngleRequest, 2.5),
     ("angle", "reload", m.ReloadRequest, 1.5),
     ("angle", "weights", m.WeightsRequest, 0.5),
+    ("angle", "audit", m.AuditRequest, 0.5),
     ("angle", "health", m.HealthRequest, 0.5),
     ("planner", "grasp", m.GraspRequest, 1.25),
     ("planner", "health", m.HealthRequest, 0.5),
@@ -933,6 +936,20 @@ def weights_cases(ctx: dict) -> tuple[list, list]:
     return generic(typ, base, limits.request_limit("angle", "weights")) + specific, []
 
 
+def audit_cases(svc: str):
+    def cases(ctx: dict) -> tuple[list, list]:
+        base = st.sampled_from([{}, {"since": 0.0}, {"limit": 10}, {"since": 1e9, "limit": 1}])
+        bad_limit = st.one_of(st.integers(max_value=0), st.integers(min_value=m.MAX_AUDIT + 1))
+        specific = [
+            dicts("limit_out_of_range", bad_limit.map(lambda n: {"limit": n})),
+            dicts("since_not_finite", st.sampled_from([math.inf, -math.inf]).map(
+                lambda t: {"since": t})),
+        ]  # fmt: skip
+        return generic(m.AuditRequest, base, limits.request_limit(svc, "audit")) + specific, []
+
+    return cases
+
+
 def grasp_cases(ctx: dict) -> tuple[list, list]:
     typ = m.GraspRequest
     base = st.fixed_dictionaries(
@@ -1200,10 +1217,13 @@ BUILDERS = {
     ("sim", "trace"): empty_cases(m.TraceRequest, "sim", "trace"),
     ("sim", "stop"): empty_cases(m.StopRequest, "sim", "stop"),
     ("sim", "state"): empty_cases(m.StateRequest, "sim", "state"),
+    ("sim", "audit"): audit_cases("sim"),
     ("detector", "detect"): detect_cases,
+    ("detector", "detect-priority"): detect_cases,  # the arm's lane: the same request
     ("angle", "estimate"): estimate_cases,
     ("angle", "reload"): reload_cases,
     ("angle", "weights"): weights_cases,
+    ("angle", "audit"): audit_cases("angle"),
     ("planner", "grasp"): grasp_cases,
     **{(svc, "health"): empty_cases(m.HealthRequest, svc, "health") for svc in RESOURCES},
     **{(svc, UNKNOWN): unknown_cases(svc) for svc in RESOURCES},

@@ -206,7 +206,7 @@ def test_a_recorded_pick_has_every_channel_and_foxglove_schemas(recording):
         "grasp/sim/v3/tap/execute",
         "grasp/sim/v3/tap/gripper",
         "grasp/planner/v3/tap/grasp",
-        "grasp/detector/v3/tap/detect",
+        "grasp/detector/v3/tap/detect-priority",  # the planner asks on the arm's lane
         "grasp/angle/v3/tap/estimate",
     ):
         assert chans.get(tapped) == "grasp.v3.Tap", (tapped, sorted(chans))

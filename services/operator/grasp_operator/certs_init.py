@@ -84,12 +84,25 @@ def run(master: Path, volumes: Path, uid: int = UID) -> dict:
         raise SystemExit(f"grasp-certs: no identity volumes under {volumes}")
     for n in identities:
         security.role_of(n)  # a volume named after no role is a mistake in the compose file
+    ca_before = _ca_sha256(master)
     made = not complete(master, identities)
-    if made:
+    if made:  # grasp certs keeps the CA (its key is kept) and makes only what is missing
         make_certs(master, [n for n in identities if n not in security.IDENTITIES])
     changed = {n: distribute(master, volumes / n, n, uid) for n in identities}
-    ca = hashlib.sha256((master / "ca.pem").read_bytes()).hexdigest()[:16]
-    return {"made": made, "identities": identities, "changed": changed, "ca_sha256": ca}
+    ca = _ca_sha256(master)
+    return {
+        "made": made,
+        "new_ca": ca != ca_before,
+        "identities": identities,
+        "changed": changed,
+        "ca_sha256": ca,
+    }
+
+
+def _ca_sha256(master: Path) -> str:
+    """The CA certificate's sha256 (16 hex), "" where there is none yet."""
+    ca = master / "ca.pem"
+    return hashlib.sha256(ca.read_bytes()).hexdigest()[:16] if ca.is_file() else ""
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -104,7 +117,13 @@ def main(argv: list[str] | None = None) -> int:
         print(OPEN_WARNING, file=sys.stderr)
         return 0
     r = run(args.master, args.volumes, args.uid)
-    what = "made a new CA and" if r["made"] else "kept the CA and"
+    what = (
+        "made a new CA and"
+        if r["new_ca"]
+        else "kept the CA, made the missing files, and filled"
+        if r["made"]
+        else "kept the CA and"
+    )
     print(
         f"grasp-certs: {what} {len(r['identities'])} identities "
         f"({', '.join(r['identities'])}; CA sha256 {r['ca_sha256']}); each container reads "

@@ -39,16 +39,21 @@ def test_each_volume_gets_only_its_identitys_files(tmp_path, volumes):
     assert "usrpwd.txt" in _listing(volumes / "router")
 
 
-def test_a_rerun_keeps_the_certificates_and_an_incomplete_set_is_made_again(tmp_path, volumes):
+def test_a_rerun_keeps_the_certificates_and_an_incomplete_set_is_completed(tmp_path, volumes):
     master = tmp_path / "master"
     first = certs_init.run(master, volumes, UID)
+    assert first["made"] and first["new_ca"]
     again = certs_init.run(master, volumes, UID)
     assert not again["made"] and again["ca_sha256"] == first["ca_sha256"]
     assert set(again["changed"].values()) == {0}
-    (master / "planner.key").unlink()  # a half-made set: a new CA and every identity again
+    # a half-made set: grasp certs keeps the CA (ca.key is kept) and re-issues only the
+    # identity that lost a file; the router's volume takes its new password
+    (master / "planner.key").unlink()
     remade = certs_init.run(master, volumes, UID)
-    assert remade["made"] and remade["ca_sha256"] != first["ca_sha256"]
-    assert all(remade["changed"][n] >= 4 for n in security.IDENTITIES)
+    assert remade["made"] and not remade["new_ca"]
+    assert remade["ca_sha256"] == first["ca_sha256"]
+    assert remade["changed"]["planner"] >= 2 and remade["changed"]["router"] >= 1
+    assert all(remade["changed"][n] == 0 for n in ("sim", "detector", "angle", "operator"))
 
 
 def test_a_volume_named_after_no_role_is_refused(tmp_path, volumes):
