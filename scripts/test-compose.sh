@@ -153,10 +153,12 @@ orun -e GRASP_SECURE_DIR= -e GRASP_ZENOH_CONNECT=tcp/zenoh:7447 \
   grasp-operator --connect-timeout 3 status >/dev/null 2>&1 || code=$?
 [ "$code" = 3 ] && plain_refused=true
 router_secure=false
-compose logs --no-color zenoh 2>&1 | grep -q "secure: TLS + mTLS" && router_secure=true
+# (logs read whole first: `logs | grep -q` fails under pipefail when grep stops early)
+router_log=$(compose logs --no-color zenoh 2>&1 || true)
+grep -q "secure: TLS + mTLS" <<<"$router_log" && router_secure=true
 secure_default=false
 if [ "$status_ok" = true ] && [ "$plain_refused" = true ] && [ "$router_secure" = true ] &&
-  echo "$certs_log" | grep -q "made a new CA"; then secure_default=true; fi
+  grep -q "made a new CA" <<<"$certs_log"; then secure_default=true; fi
 log "secure default: $secure_default (status $status_ok, plain TCP refused $plain_refused, router $router_secure)"
 
 # --- least privilege: each container its own identity's volume and files, nothing else ------
@@ -341,9 +343,12 @@ left=$(ctrs -a | wc -l)
 # --- the open bus, only by name: docker-compose.open.yml ----------------------------------------
 ocompose up -d --no-build >&2
 open_ok=false
-if wait_healthy 240 && ocompose run --rm -T grasp-operator status >&2 &&
-  ocompose logs --no-color grasp-certs 2>&1 | grep -q "OPEN bus" &&
-  ocompose logs --no-color zenoh 2>&1 | grep -q "OPEN bus"; then open_ok=true; fi
+if wait_healthy 240 && ocompose run --rm -T grasp-operator status >&2; then
+  open_certs_log=$(ocompose logs --no-color grasp-certs 2>&1 || true)
+  open_router_log=$(ocompose logs --no-color zenoh 2>&1 || true)
+  grep -q "OPEN bus" <<<"$open_certs_log" && grep -q "OPEN bus" <<<"$open_router_log" &&
+    open_ok=true
+fi
 log "open override: $open_ok"
 ocompose down -v --timeout 10 >&2
 
